@@ -1,0 +1,12 @@
+import os
+import runpy
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ament_setup = runpy.run_path(os.path.join(HERE, '..', '..', 'tools', 'ament_python.py'))['ament_setup']
+
+ament_setup(
+    HERE,
+    executables={},
+    console_scripts={},
+    install_requires=[],
+)

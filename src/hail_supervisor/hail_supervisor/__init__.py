@@ -1,0 +1,1 @@
+"""hail_supervisor."""
