@@ -1,0 +1,24 @@
+# Lithium-ion cell parameter set: Chen & Rincon-Mora, "Accurate electrical battery model capable of
+# predicting runtime and I-V performance", IEEE Trans. Energy Conversion 21(2), 2006 (TCL PL-383562
+# polymer Li-ion cell, 850 mAh). Published fits used verbatim (Voc with the -0.1178 SOC^2 term).
+# Every SOC function has the form  a*exp(b*SOC) + c + d*SOC + e*SOC^2 + f*SOC^3,  SOC in [0, 1],
+# written here as [a, b, c, d, e, f].  Units: voc V, r_* ohm, c_* F.
+kind: cell
+name: chen2006
+capacity_c: 3060.0          # C per cell (0.85 Ah)
+functions:
+  voc:  [-1.031, -35.0, 3.685, 0.2156, -0.1178, 0.3201]
+  r_s:  [0.1562, -24.37, 0.07446, 0.0, 0.0, 0.0]
+  r_ts: [0.3208, -29.14, 0.04669, 0.0, 0.0, 0.0]
+  c_ts: [-752.9, -13.51, 703.6, 0.0, 0.0, 0.0]
+  r_tl: [6.603, -155.2, 0.04984, 0.0, 0.0, 0.0]
+  c_tl: [-6056.0, -27.12, 4475.0, 0.0, 0.0, 0.0]
+# capacity factor hooks (all zero = factor 1): f_rate = 1 - rate_coeff*|I_cell|/I_1C,
+# f_T = 1 + temp_coeff_per_k*(T - 25 C), f_cycle = 1 - cycle_coeff*cycles
+rate_coeff: 0.0
+temp_coeff_per_k: 0.0
+cycle_coeff: 0.0
+cycles: 0.0
+# lumped thermal model (per cell): heat capacity J/K, thermal resistance to ambient K/W
+heat_capacity_j_per_k: 17.0
+thermal_resistance_k_per_w: 20.0
