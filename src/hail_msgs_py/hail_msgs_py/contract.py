@@ -1,0 +1,198 @@
+"""The HAIL node contract: names, standard message types, units, QoS and nominal rates.
+
+Plain data, no ROS import, so cores, docs and non-ROS clients can read it. `python -m
+hail_msgs_py.contract` prints it as a Markdown table (docs/contract.md is generated from it).
+
+Every topic lives under /hail (the recorder records the /hail tree plus /diagnostics and /clock).
+DDS names: ROS topic /a/b is DDS topic rt/a/b with type <pkg>::msg::dds_::<Type>_.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from . import records as r
+
+# Node names (one of each per trial).
+SIM_NODE = 'hail_sim'
+BRIDGE_NODE = 'hail_bridge'  # a lifecycle node: /hail_bridge/change_state etc. are standard
+SUPERVISOR_NODE = 'hail_supervisor'
+RECORDER_NODE = 'hail_recorder'
+
+# Nominal rates. The I/O period is a whole number of plant steps; the trial config sets the real
+# value and these are the defaults.
+IO_RATE_HZ = 1000.0
+TELEMETRY_RATE_HZ = 50.0
+DIAGNOSTICS_RATE_HZ = 1.0
+LOGGER_PERIOD_S = 2.0  # the independent logger (the seed's external DAQ)
+
+PACK_SOURCES = ('sim', 'twin', 'test_pack', 'logger')
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    reliable: bool
+    transient_local: bool
+    depth: int
+
+
+# Loop messages: nothing may be lost (lockstep waits on every reply); bounded so a stalled peer
+# cannot grow memory without limit.
+QOS_LOOP = QosSpec(reliable=True, transient_local=False, depth=100)
+# Telemetry: reliable so the recorder keeps every sample.
+QOS_TELEMETRY = QosSpec(reliable=True, transient_local=False, depth=50)
+# Events: late joiners (a monitor started mid-trial, a restarted recorder) get the history.
+QOS_EVENTS = QosSpec(reliable=True, transient_local=True, depth=200)
+# /diagnostics and /clock as ROS tools expect them (a reliable writer also serves the
+# best-effort /clock reader of rclpy's TimeSource).
+QOS_DIAGNOSTICS = QosSpec(reliable=True, transient_local=False, depth=10)
+QOS_CLOCK = QosSpec(reliable=True, transient_local=False, depth=10)
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    key: str
+    name: str
+    msg_type: str  # ROS interface name, pkg/msg/Type
+    record: type
+    qos: QosSpec
+    rate: str  # 'io', 'telemetry', 'diagnostics', 'logger', 'event'
+    publisher: str
+    description: str
+    fields: tuple[tuple[str, str], ...]  # (message field, meaning and unit)
+
+
+BATTERY_STATE = 'sensor_msgs/msg/BatteryState'
+
+TOPICS: dict[str, TopicSpec] = {t.key: t for t in (
+    TopicSpec(
+        'pack_current_demand', '/hail/sim/pack_current_demand', BATTERY_STATE,
+        r.PackCurrentDemand, QOS_LOOP, 'io', SIM_NODE,
+        'Pack current the simulated pack must deliver during this I/O period.',
+        (('header.stamp', 'sim time of the start of the I/O period'),
+         ('current', 'demanded pack current, A, NEGATIVE = discharge (ROS BatteryState)'),
+         ('voltage', 'twin model pack voltage for the same period, V (NaN if no twin)'))),
+    TopicSpec(
+        'pack_feedback', '/hail/bridge/pack_feedback', BATTERY_STATE,
+        r.PackFeedback, QOS_LOOP, 'io', BRIDGE_NODE,
+        'Reply to one demand: test-pack readings scaled to the simulated pack.',
+        (('header.stamp', 'the stamp of the demand answered'),
+         ('voltage', 'median-filtered pack voltage scaled to the sim pack, V'),
+         ('current', 'measured current scaled to the sim pack, A, NEGATIVE = discharge'),
+         ('temperature', 'test-pack temperature, degC'),
+         ('power_supply_health', 'GOOD, or the trip: OVERHEAT, OVERVOLTAGE, DEAD (under-voltage), '
+                                 'WATCHDOG_TIMER_EXPIRE, UNSPEC_FAILURE (instrument fault)'),
+         ('power_supply_status', 'NOT_CHARGING = load input off, else DISCHARGING/CHARGING'))),
+    TopicSpec(
+        'sim_pack_state', '/hail/sim/pack_state', BATTERY_STATE,
+        r.PackState, QOS_TELEMETRY, 'telemetry', SIM_NODE,
+        'The pack the plant runs on (its model in pure mode, the hardware feedback in HAIL modes).',
+        (('header.stamp', 'sim time'), ('header.frame_id', 'source: sim'),
+         ('voltage', 'V'), ('current', 'A, NEGATIVE = discharge'), ('percentage', 'SOC, 0..1'),
+         ('charge', 'remaining charge, Ah'), ('capacity', 'full charge, Ah'),
+         ('temperature', 'degC'), ('cell_voltage', 'per series cell, V (may be empty)'))),
+    TopicSpec(
+        'twin_pack_state', '/hail/sim/twin_pack_state', BATTERY_STATE,
+        r.PackState, QOS_TELEMETRY, 'telemetry', SIM_NODE,
+        'The simulated twin of the pack, run alongside the hardware in HAIL modes.',
+        (('header.frame_id', 'source: twin'), ('*', 'as /hail/sim/pack_state'))),
+    TopicSpec(
+        'test_pack_state', '/hail/bridge/test_pack', BATTERY_STATE,
+        r.PackState, QOS_TELEMETRY, 'telemetry', BRIDGE_NODE,
+        'Raw (unscaled, unfiltered) test-pack measurements.',
+        (('header.frame_id', 'source: test_pack'), ('voltage', 'V, test pack'),
+         ('current', 'A, test pack, NEGATIVE = discharge'),
+         ('percentage', 'NaN: the test pack SOC is not measured'))),
+    TopicSpec(
+        'logger_pack_state', '/hail/bridge/logger', BATTERY_STATE,
+        r.PackState, QOS_TELEMETRY, 'logger', BRIDGE_NODE,
+        'The independent logger (the seed\'s external DAQ), every 2 s.',
+        (('header.frame_id', 'source: logger'), ('voltage', 'V, test pack'),
+         ('current', 'A, test pack, NEGATIVE = discharge'))),
+    TopicSpec(
+        'test_pack_temperature', '/hail/bridge/temperature', 'sensor_msgs/msg/Temperature',
+        r.TemperatureReading, QOS_TELEMETRY, 'telemetry', BRIDGE_NODE,
+        'Test-pack temperature from the LM35-style sensor path.',
+        (('temperature', 'degC'), ('variance', 'degC^2, 0 = unknown'),
+         ('header.frame_id', 'sensor location'))),
+    TopicSpec(
+        'drive_state', '/hail/sim/drive_state', 'sensor_msgs/msg/JointState',
+        r.DriveState, QOS_TELEMETRY, 'telemetry', SIM_NODE,
+        'Machine and vehicle state.',
+        (('name', '["motor", "vehicle"]'),
+         ('position', 'motor: mechanical angle, rad [0, 2 pi); vehicle: distance, m'),
+         ('velocity', 'motor: shaft speed, rad/s; vehicle: speed, m/s'),
+         ('effort', 'motor: electromagnetic torque, N m; vehicle: traction force, N'))),
+    TopicSpec(
+        'events', '/hail/supervisor/events', 'diagnostic_msgs/msg/DiagnosticArray',
+        r.DiagnosticsReport, QOS_EVENTS, 'event', SUPERVISOR_NODE,
+        'Supervisor events: limit warnings and trips, shutdown steps, snapshots, restarts.',
+        (('status[].level', 'OK/WARN/ERROR'), ('status[].name', 'event kind'),
+         ('status[].message', 'human-readable reason'), ('status[].values', 'key/value detail'))),
+    TopicSpec(
+        'diagnostics', '/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
+        r.DiagnosticsReport, QOS_DIAGNOSTICS, 'diagnostics', 'every node',
+        'Node health: instrument identity and state, limits, timing, link health.',
+        (('status[].name', '<node>: <part>'),)),
+    TopicSpec(
+        'clock', '/clock', 'rosgraph_msgs/msg/Clock',
+        r.ClockTick, QOS_CLOCK, 'io', SIM_NODE,
+        'Sim time in lockstep mode (use_sim_time for the other nodes).',
+        (('clock', 'sim time'),)),
+)}
+
+
+@dataclass(frozen=True)
+class ServiceSpec:
+    key: str
+    name: str
+    srv_type: str
+    server: str
+    description: str
+
+
+SERVICES: dict[str, ServiceSpec] = {s.key: s for s in (
+    ServiceSpec('snapshot', '/hail/sim/snapshot', 'std_srvs/srv/Trigger', SIM_NODE,
+                'Write a snapshot now; the reply message is its path.'),
+    ServiceSpec('pause', '/hail/sim/pause', 'std_srvs/srv/SetBool', SIM_NODE,
+                'data=true pauses the plant (demand held at 0 A), data=false resumes.'),
+    ServiceSpec('stop', '/hail/sim/stop', 'std_srvs/srv/Trigger', SIM_NODE,
+                'End the trial normally.'),
+    ServiceSpec('safe_stop', '/hail/supervisor/safe_stop', 'std_srvs/srv/Trigger', SUPERVISOR_NODE,
+                'Operator safe stop: bridge to the safe state first, then the sim, then the bag.'),
+)}
+
+
+def topic(key: str) -> TopicSpec:
+    try:
+        return TOPICS[key]
+    except KeyError:
+        raise KeyError(f'unknown HAIL topic {key!r}; known: {", ".join(TOPICS)}') from None
+
+
+def dds_topic_name(ros_name: str) -> str:
+    return 'rt' + ros_name
+
+
+def dds_type_name(msg_type: str) -> str:
+    pkg, kind, name = msg_type.split('/')
+    return f'{pkg}::{kind}::dds_::{name}_'
+
+
+def markdown() -> str:
+    lines = ['| topic | type | publisher | rate | QoS | meaning |', '|---|---|---|---|---|---|']
+    for t in TOPICS.values():
+        q = ('reliable' if t.qos.reliable else 'best effort') + (
+            ', transient local' if t.qos.transient_local else '') + f', depth {t.qos.depth}'
+        lines.append(f'| `{t.name}` | `{t.msg_type}` | {t.publisher} | {t.rate} | {q} | {t.description} |')
+    lines += ['', '| service | type | server | meaning |', '|---|---|---|---|']
+    for s in SERVICES.values():
+        lines.append(f'| `{s.name}` | `{s.srv_type}` | {s.server} | {s.description} |')
+    lines += ['', 'Fields and units:', '']
+    for t in TOPICS.values():
+        lines.append(f'- `{t.name}`: ' + '; '.join(f'`{f}` {m}' for f, m in t.fields))
+    return '\n'.join(lines) + '\n'
+
+
+if __name__ == '__main__':
+    print(markdown(), end='')

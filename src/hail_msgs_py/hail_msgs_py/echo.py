@@ -1,0 +1,72 @@
+"""hail-echo: print HAIL topics as JSON lines (the PyPI wheels have no `ros2 topic echo`).
+
+    hail-echo                       # every contract topic
+    hail-echo pack_feedback events  # by contract key or ROS name
+    hail-echo --count 10 drive_state
+
+Each line: {"topic": "/hail/...", "record": {...}} with the plain record (SI units, + = discharge).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .contract import TOPICS
+
+
+def _resolve(names: list[str]) -> list[str]:
+    by_name = {t.name: k for k, t in TOPICS.items()}
+    keys = []
+    for n in names or list(TOPICS):
+        if n in TOPICS:
+            keys.append(n)
+        elif n in by_name:
+            keys.append(by_name[n])
+        else:
+            raise SystemExit(f'hail-echo: unknown topic {n!r}; known: {", ".join(TOPICS)}')
+    return keys
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .ros import create_record_subscription, init, shutdown_exceptions
+    rclpy = init(argv if argv is None else ['hail-echo', *argv])
+    from rclpy.utilities import remove_ros_args
+    args_in = remove_ros_args(sys.argv if argv is None else ['hail-echo', *argv])[1:]
+    parser = argparse.ArgumentParser(prog='hail-echo', description=__doc__.split('\n')[0])
+    parser.add_argument('topics', nargs='*', help='contract keys or ROS names (default: all)')
+    parser.add_argument('--count', type=int, default=0, help='exit after N messages (0 = run on)')
+    try:
+        args = parser.parse_args(args_in)
+    except SystemExit:
+        rclpy.try_shutdown()
+        raise
+    from .records import record_to_dict
+    node = rclpy.create_node('hail_echo')
+    received = 0
+
+    def make_cb(key):
+        def cb(record):
+            nonlocal received
+            received += 1
+            sys.stdout.write(json.dumps({'topic': TOPICS[key].name, 'record': record_to_dict(record)}) + '\n')
+            sys.stdout.flush()
+            if args.count and received >= args.count:
+                rclpy.try_shutdown()
+        return cb
+
+    subs = [create_record_subscription(node, k, make_cb(k)) for k in _resolve(args.topics)]
+    try:
+        rclpy.spin(node)
+    except shutdown_exceptions():
+        pass
+    finally:
+        del subs
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

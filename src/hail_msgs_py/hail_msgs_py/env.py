@@ -1,0 +1,97 @@
+"""Safe ROS environment defaults for every HAIL process (no rclpy import).
+
+Defaults, applied unless the user already set the variable:
+- ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: DDS discovery stays on loopback. This is the lab-bench
+  safe default and the only allowed one on the project's machines. Remote monitoring is an explicit
+  opt-in: set ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (and optionally ROS_STATIC_PEERS) yourself
+  (see docs/remote.md).
+- FASTRTPS_DEFAULT_PROFILES_FILE: the fast-discovery participant profile shipped with this package.
+
+`apply_ros_defaults()` must run before the first participant is created (before rclpy.init):
+Fast DDS and the rmw read these variables at participant creation.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+from importlib import resources
+from pathlib import Path
+from typing import MutableMapping
+
+DISCOVERY_RANGE_VAR = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
+DEFAULT_DISCOVERY_RANGE = 'LOCALHOST'
+PROFILE_VAR = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+VALID_DISCOVERY_RANGES = ('LOCALHOST', 'SUBNET', 'OFF', 'SYSTEM_DEFAULT')
+# Domain ids above 101 collide with the ephemeral port range on Linux.
+MAX_DOMAIN_ID = 101
+
+
+def fastdds_profile_path() -> Path:
+    """Path of the shipped Fast DDS profile (package data, never the ament index)."""
+    return Path(str(resources.files('hail_msgs_py') / 'data' / 'fastdds_profile.xml'))
+
+
+def apply_ros_defaults(environ: MutableMapping[str, str] | None = None) -> dict[str, str]:
+    """Fill in the HAIL defaults where unset; returns the variables it set.
+
+    Raises ValueError for an unknown discovery range, so a typo cannot silently widen discovery.
+    """
+    env = os.environ if environ is None else environ
+    applied = {}
+    rng = env.get(DISCOVERY_RANGE_VAR, '').strip()
+    if not rng:
+        env[DISCOVERY_RANGE_VAR] = applied[DISCOVERY_RANGE_VAR] = DEFAULT_DISCOVERY_RANGE
+    elif rng.upper() not in VALID_DISCOVERY_RANGES:
+        raise ValueError(
+            f'{DISCOVERY_RANGE_VAR}={rng!r} is not one of {", ".join(VALID_DISCOVERY_RANGES)}'
+        )
+    if not env.get(PROFILE_VAR):
+        env[PROFILE_VAR] = applied[PROFILE_VAR] = str(fastdds_profile_path())
+    domain = env.get('ROS_DOMAIN_ID', '').strip()
+    if domain and (not domain.isdigit() or int(domain) > MAX_DOMAIN_ID):
+        raise ValueError(f'ROS_DOMAIN_ID={domain!r} must be an integer in 0..{MAX_DOMAIN_ID}')
+    return applied
+
+
+def discovery_is_local(environ: MutableMapping[str, str] | None = None) -> bool:
+    env = os.environ if environ is None else environ
+    return env.get(DISCOVERY_RANGE_VAR, DEFAULT_DISCOVERY_RANGE).upper() in ('LOCALHOST', 'OFF')
+
+
+class DomainLease:
+    """Holds a ROS_DOMAIN_ID that no other HAIL run on this machine holds (an flock'ed file).
+
+    Test runs and trials that must not hear each other each take one. The lock dies with the
+    process, so a crashed run never leaks its id.
+    """
+
+    def __init__(self, lock_dir: str | os.PathLike = '/tmp', first: int = 1,
+                 last: int = MAX_DOMAIN_ID, prefer: int | None = None):
+        self.domain_id: int | None = None
+        self._fd: int | None = None
+        candidates = list(range(first, last + 1))
+        if prefer is not None and first <= prefer <= last:
+            start = candidates.index(prefer)
+            candidates = candidates[start:] + candidates[:start]
+        for d in candidates:
+            fd = os.open(os.path.join(lock_dir, f'hail-ros-domain-{d}.lock'), os.O_CREAT | os.O_RDWR, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                continue
+            self.domain_id, self._fd = d, fd
+            return
+        raise RuntimeError(f'no free ROS_DOMAIN_ID in {first}..{last}: too many HAIL runs at once')
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> 'DomainLease':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()

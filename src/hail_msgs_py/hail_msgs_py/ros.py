@@ -1,0 +1,67 @@
+"""rclpy helpers for the contract: QoS profiles, typed publishers/subscriptions, node start-up.
+
+The only module of hail_msgs_py that imports rclpy.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from .env import apply_ros_defaults
+from .contract import QosSpec, TopicSpec, TOPICS
+from . import convert
+
+
+def qos_profile(spec: QosSpec):
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
+        reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
+                    else DurabilityPolicy.VOLATILE))
+
+
+def _spec(topic: str | TopicSpec) -> TopicSpec:
+    return topic if isinstance(topic, TopicSpec) else TOPICS[topic]
+
+
+class RecordPublisher:
+    """Publishes records on a contract topic (conversion to the message inside)."""
+
+    def __init__(self, node, topic: str | TopicSpec):
+        self.spec = _spec(topic)
+        self.publisher = node.create_publisher(
+            convert.message_class(self.spec), self.spec.name, qos_profile(self.spec.qos))
+
+    def publish(self, record) -> None:
+        self.publisher.publish(convert.to_msg(self.spec, record))
+
+    def subscription_count(self) -> int:
+        return self.publisher.get_subscription_count()
+
+
+def create_record_subscription(node, topic: str | TopicSpec, callback: Callable, **kwargs):
+    """Subscribes to a contract topic; `callback` receives the decoded record."""
+    spec = _spec(topic)
+    return node.create_subscription(
+        convert.message_class(spec), spec.name, lambda msg: callback(convert.from_msg(spec, msg)),
+        qos_profile(spec.qos), **kwargs)
+
+
+def init(args=None):
+    """rclpy.init after the safe environment defaults, with rclpy's SIGINT and SIGTERM handlers.
+
+    On either signal rclpy shuts the context down, so spin() returns or raises
+    KeyboardInterrupt / ExternalShutdownException: nodes catch those (`SHUTDOWN_EXCEPTIONS`)
+    and take their clean exit path.
+    """
+    apply_ros_defaults()
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
+    return rclpy
+
+
+def shutdown_exceptions() -> tuple[type[BaseException], ...]:
+    from rclpy.executors import ExternalShutdownException
+    return (KeyboardInterrupt, ExternalShutdownException)

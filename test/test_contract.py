@@ -1,0 +1,167 @@
+"""The node contract and its converters, without a ROS graph."""
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+from hail_msgs_py import contract, convert, env, records as r
+
+STAMP = 13 * 3600 * 10**9 + 123_456_789  # 13 h of sim time, odd ns
+
+
+def sample_records():
+    """One realistic record per contract topic."""
+    return {
+        'pack_current_demand': r.PackCurrentDemand(STAMP, 4.25, 27.31),
+        'pack_feedback': r.PackFeedback(STAMP, 27.05, 4.19, 31.5, r.PackHealth.GOOD, True),
+        'sim_pack_state': r.PackState(STAMP, 'sim', 27.1, 4.2, 0.8123, 577_000.0, 802_791.9, 26.0,
+                                      r.PackHealth.GOOD, (3.87,) * 7),
+        'twin_pack_state': r.PackState(STAMP, 'twin', 27.2, 4.2, 0.8124, 577_100.0, 802_791.9, 26.1),
+        'test_pack_state': r.PackState(STAMP, 'test_pack', 19.4, -0.3, math.nan, math.nan, math.nan,
+                                       30.2, r.PackHealth.OVERHEAT),
+        'logger_pack_state': r.PackState(STAMP, 'logger', 19.38, 0.29, math.nan),
+        'test_pack_temperature': r.TemperatureReading(STAMP, 44.9, 'test_pack', 0.25),
+        'drive_state': r.DriveState(STAMP, 5.5, 180.2, 0.52, 1234.5, 1.543, 41.2),
+        'events': r.DiagnosticsReport(STAMP, (
+            r.StatusEntry(r.Level.ERROR, 'limit.temperature', 'test pack 45.2 C > 45 C',
+                          'supervisor', (('value', '45.2'), ('limit', '45.0'))),
+            r.StatusEntry(r.Level.OK, 'shutdown.bridge', 'bridge in safe state'))),
+        'diagnostics': r.DiagnosticsReport(STAMP, (r.StatusEntry(r.Level.WARN, 'hail_sim: timing',
+                                                                  '3 overruns'),)),
+        'clock': r.ClockTick(STAMP),
+    }
+
+
+def assert_record_close(a, b, rel=1e-6):
+    """Equal up to float32 rounding on the wire (BatteryState, Temperature fields are float32)."""
+    assert type(a) is type(b)
+    for name in a.__dataclass_fields__:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, float):
+            if math.isnan(x):
+                assert math.isnan(y), name
+            else:
+                assert y == pytest.approx(x, rel=rel, abs=1e-6), name
+        elif isinstance(x, tuple) and x and isinstance(x[0], float):
+            assert np.allclose(x, y, rtol=rel), name
+        elif isinstance(x, tuple) and x and hasattr(x[0], '__dataclass_fields__'):
+            assert len(x) == len(y)
+            for xa, ya in zip(x, y, strict=True):
+                assert_record_close(xa, ya, rel)
+        else:
+            assert x == y, name
+
+
+def test_every_topic_has_a_sample_and_a_codec():
+    assert set(sample_records()) == set(contract.TOPICS)
+    for key, spec in contract.TOPICS.items():
+        assert convert.message_class(spec).__name__ == spec.msg_type.split('/')[-1], key
+
+
+def test_topic_names_are_under_hail_except_ros_standard_ones():
+    for spec in contract.TOPICS.values():
+        assert spec.name.startswith('/hail/') or spec.name in ('/diagnostics', '/clock')
+    assert len({s.name for s in contract.TOPICS.values()}) == len(contract.TOPICS)
+    for s in contract.SERVICES.values():
+        assert s.name.startswith('/hail/')
+
+
+def test_loop_topics_are_reliable_and_events_latched():
+    assert contract.topic('pack_current_demand').qos.reliable
+    assert contract.topic('pack_feedback').qos.reliable
+    assert contract.topic('events').qos.transient_local
+    with pytest.raises(KeyError, match='unknown HAIL topic'):
+        contract.topic('pack_voltage')
+
+
+@pytest.mark.parametrize('key', sorted(contract.TOPICS))
+def test_record_message_record_is_identity(key):
+    rec = sample_records()[key]
+    back = convert.from_msg(key, convert.to_msg(key, rec))
+    assert_record_close(rec, back)
+
+
+def test_battery_state_sign_and_units_follow_ros():
+    # ROS BatteryState: current negative when discharging, charge/capacity in Ah.
+    m = convert.to_msg('sim_pack_state', sample_records()['sim_pack_state'])
+    assert m.current == pytest.approx(-4.2)
+    assert m.charge == pytest.approx(577_000.0 / 3600.0)
+    assert m.percentage == pytest.approx(0.8123)
+    assert m.power_supply_status == m.POWER_SUPPLY_STATUS_DISCHARGING
+    fb = convert.to_msg('pack_feedback', r.PackFeedback(0, 20.0, -1.0, 25.0, load_on=True))
+    assert fb.current == pytest.approx(1.0) and fb.power_supply_status == fb.POWER_SUPPLY_STATUS_CHARGING
+    off = convert.to_msg('pack_feedback', r.PackFeedback(0, 20.0, 0.0, 25.0, r.PackHealth.OVERHEAT, False))
+    assert off.power_supply_status == off.POWER_SUPPLY_STATUS_NOT_CHARGING
+    assert off.power_supply_health == off.POWER_SUPPLY_HEALTH_OVERHEAT
+    assert convert.from_msg('pack_feedback', off).load_on is False
+
+
+def test_pack_health_values_match_battery_state_constants():
+    from sensor_msgs.msg import BatteryState
+    for h in r.PackHealth:
+        assert getattr(BatteryState, f'POWER_SUPPLY_HEALTH_{h.name}') == h.value
+
+
+def test_stamp_is_exact_integer_nanoseconds_past_2_to_32_steps():
+    # Step index past 2**32 at h = 11 us: the stamp must stay exact (the seed failed at 13.1 h).
+    k = 2**32 + 12345
+    stamp = k * 11_000
+    t = convert.ns_to_time(stamp)
+    assert convert.time_to_ns(t) == stamp
+    assert t.sec == stamp // 10**9
+    with pytest.raises(ValueError):
+        convert.ns_to_time(-1)
+
+
+def test_wrong_record_for_topic_is_rejected():
+    with pytest.raises(TypeError, match='carries PackCurrentDemand'):
+        convert.to_msg('pack_current_demand', r.ClockTick(0))
+
+
+def test_record_dict_round_trip():
+    for rec in sample_records().values():
+        assert_record_close(rec, r.record_from_dict(r.record_to_dict(rec)))
+
+
+def test_dds_names():
+    assert contract.dds_topic_name('/hail/sim/pack_state') == 'rt/hail/sim/pack_state'
+    assert contract.dds_type_name('sensor_msgs/msg/BatteryState') == 'sensor_msgs::msg::dds_::BatteryState_'
+
+
+def test_env_defaults_localhost_and_profile():
+    e = {}
+    applied = env.apply_ros_defaults(e)
+    assert e['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert os.path.isfile(e['FASTRTPS_DEFAULT_PROFILES_FILE'])
+    assert 'fast_discovery' in open(e['FASTRTPS_DEFAULT_PROFILES_FILE']).read()
+    assert set(applied) == {'ROS_AUTOMATIC_DISCOVERY_RANGE', 'FASTRTPS_DEFAULT_PROFILES_FILE'}
+    assert env.discovery_is_local(e)
+
+
+def test_env_respects_explicit_opt_in_and_rejects_typos():
+    e = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'FASTRTPS_DEFAULT_PROFILES_FILE': '/x.xml'}
+    assert env.apply_ros_defaults(e) == {}
+    assert e['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET' and not env.discovery_is_local(e)
+    with pytest.raises(ValueError, match='ROS_AUTOMATIC_DISCOVERY_RANGE'):
+        env.apply_ros_defaults({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHST'})
+    with pytest.raises(ValueError, match='ROS_DOMAIN_ID'):
+        env.apply_ros_defaults({'ROS_DOMAIN_ID': '232'})
+
+
+def test_domain_lease_is_exclusive(tmp_path):
+    with env.DomainLease(tmp_path, first=5, last=6) as a, env.DomainLease(tmp_path, first=5, last=6) as b:
+        assert {a.domain_id, b.domain_id} == {5, 6}
+        with pytest.raises(RuntimeError, match='no free ROS_DOMAIN_ID'):
+            env.DomainLease(tmp_path, first=5, last=6)
+    with env.DomainLease(tmp_path, first=5, last=6) as c:
+        assert c.domain_id == 5
+
+
+def test_contract_markdown_lists_every_topic_and_service():
+    md = contract.markdown()
+    for spec in contract.TOPICS.values():
+        assert f'`{spec.name}`' in md
+    for s in contract.SERVICES.values():
+        assert f'`{s.name}`' in md
