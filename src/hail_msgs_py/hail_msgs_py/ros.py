@@ -65,3 +65,28 @@ def init(args=None):
 def shutdown_exceptions() -> tuple[type[BaseException], ...]:
     from rclpy.executors import ExternalShutdownException
     return (KeyboardInterrupt, ExternalShutdownException)
+
+
+def parse_node_args(prog: str, description: str, parameters: dict[str, str], argv=None):
+    """Command line of a HAIL node: --help documents its ROS parameters; other arguments after
+    --ros-args go to rclpy. Returns (argparse namespace, full argv for rclpy.init).
+
+    Runs before rclpy.init, so `<exe> --help` needs no ROS graph.
+    """
+    import argparse
+    import sys
+    full = list(sys.argv if argv is None else argv)
+    own = []
+    depth = 0
+    for a in full[1:]:  # same split as rclpy.utilities.remove_ros_args, without importing rclpy
+        if a == '--ros-args':
+            depth = 1
+        elif a == '--' and depth:
+            depth = 0
+        elif not depth:
+            own.append(a)
+    epilog = 'ROS parameters (--ros-args -p name:=value, or --params-file file.yaml):\n' + '\n'.join(
+        f'  {k:<24} {v}' for k, v in parameters.items())
+    parser = argparse.ArgumentParser(prog=prog, description=description, epilog=epilog,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    return parser.parse_args(own), full

@@ -1,0 +1,27 @@
+# HAIL developer entry points. Every target sets up .venv first when needed (tools/setup_venv.sh).
+# All ROS traffic stays on loopback unless you opt in (see docs/remote.md).
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+VENV := .venv
+PY := $(VENV)/bin/python
+OUT ?= out/demo
+
+.PHONY: setup test lint demo bench clean
+
+setup:
+	@bash tools/setup_venv.sh
+
+lint: setup
+	$(VENV)/bin/ruff check src test bench tools
+
+test: lint
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+# The main job: see the README for what it runs and what it writes.
+demo: setup
+	$(VENV)/bin/hail-sim run config/trials/uuv_lwv_3kt_demo.yaml --out $(OUT)
+
+bench: setup
+	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) out build install log src/*/build src/*/*.egg-info
