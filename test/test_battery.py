@@ -9,9 +9,9 @@ from pydantic import ValidationError
 from hail_sim import battery as b
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def cgr():
-    return b.load_cell_parameters("cgr18650a")
+    return b.load_cell_parameters('cgr18650a')
 
 
 def test_cgr18650a_voc_calibration_points(cgr):
@@ -25,7 +25,7 @@ def test_cgr18650a_voc_calibration_points(cgr):
 
 
 def test_chen2006_published_voc():
-    chen = b.load_cell_parameters("chen2006")
+    chen = b.load_cell_parameters('chen2006')
     assert chen.ocv(0.85) == pytest.approx(3.9797, abs=1e-4)
     s = 0.5
     expect = -1.031 * math.exp(-35 * s) + 3.685 + 0.2156 * s - 0.1178 * s**2 + 0.3201 * s**3
@@ -45,7 +45,7 @@ def test_zoh_rc_step_response_exact(cgr):
     """Constant current from rest: V_TS(t) = R I (1 - exp(-t/tau)) whatever the step size (SOC frozen
     by a huge capacity so that R and C stay constant)."""
     data = cgr.model_dump()
-    data["capacity_c"] = 1e15
+    data['capacity_c'] = 1e15
     cell = b.CellParameters(**data)
     i = 1.0
     s = 0.85
@@ -89,7 +89,7 @@ def test_capacity_hooks(cgr):
         soc=0.85,
         temperature_c=15.0,
         ambient_c=15.0,
-        thermal={"heat_capacity_j_per_k": 1e12, "thermal_resistance_k_per_w": 1.0},
+        thermal={'heat_capacity_j_per_k': 1e12, 'thermal_resistance_k_per_w': 1.0},
     )
     i = 7232.36 / 3600.0  # 1C
     pk.advance(i, 10.0)
@@ -100,7 +100,7 @@ def test_capacity_hooks(cgr):
 def test_thermal_steady_state_and_time_constant(cgr):
     pk = b.PackModel(cgr, 1, 1, soc=0.85, temperature_c=25.0, ambient_c=25.0)
     data = cgr.model_dump()
-    data["capacity_c"] = 1e15  # freeze SOC
+    data['capacity_c'] = 1e15  # freeze SOC
     pk = b.PackModel(b.CellParameters(**data), 1, 1, soc=0.85, ambient_c=25.0)
     i = 4.0
     for _ in range(200):
@@ -144,17 +144,17 @@ def test_current_for_power(cgr):
 
 def test_bad_cell_parameters_rejected(cgr, tmp_path):
     data = cgr.model_dump()
-    data["functions"] = dict(data["functions"])
-    data["functions"]["r_s"] = [0.0, 0.0, -0.1, 0.0, 0.0, 0.0]
-    with pytest.raises(ValidationError, match="r_s"):
+    data['functions'] = dict(data['functions'])
+    data['functions']['r_s'] = [0.0, 0.0, -0.1, 0.0, 0.0, 0.0]
+    with pytest.raises(ValidationError, match='r_s'):
         b.CellParameters(**data)
     data = cgr.model_dump()
-    data["colour"] = "red"
-    with pytest.raises(ValidationError, match="colour"):
+    data['colour'] = 'red'
+    with pytest.raises(ValidationError, match='colour'):
         b.CellParameters(**data)
     with pytest.raises(FileNotFoundError):
-        b.load_cell_parameters("no_such_cell")
-    p = tmp_path / "cell.yaml"
-    p.write_text("kind: cell\nname: x\ncapacity_c: -1\nfunctions: {}\n")
-    with pytest.raises(ValidationError, match="capacity_c"):
+        b.load_cell_parameters('no_such_cell')
+    p = tmp_path / 'cell.yaml'
+    p.write_text('kind: cell\nname: x\ncapacity_c: -1\nfunctions: {}\n')
+    with pytest.raises(ValidationError, match='capacity_c'):
         b.load_cell_parameters(p)

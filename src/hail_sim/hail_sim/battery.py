@@ -36,7 +36,7 @@ import yaml
 from numba import njit
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-FUNC_NAMES = ("voc", "r_s", "r_ts", "c_ts", "r_tl", "c_tl")
+FUNC_NAMES = ('voc', 'r_s', 'r_ts', 'c_ts', 'r_tl', 'c_tl')
 F_VOC, F_RS, F_RTS, F_CTS, F_RTL, F_CTL = range(6)
 P_Q = 36
 P_RATE = 37
@@ -63,7 +63,7 @@ T_REF_C = 25.0
 SOC_RC_FLOOR = 0.05
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def soc_function(p, k, soc):
     """Evaluate SOC function ``k`` (0..5) of parameter array ``p`` at ``soc``, clamped to [0, 1]
     for Voc and to [SOC_RC_FLOOR, 1] for the R and C functions."""
@@ -161,11 +161,11 @@ def pack_advance_many(p, x, i_pack, dt, n_steps, m_parallel, ambient_c):
 class CellParameters(BaseModel):
     """A cell parameter set (config/packs/<name>.yaml, ``kind: cell``)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra='forbid', frozen=True)
 
-    kind: str = Field(pattern="^cell$")
+    kind: str = Field(pattern='^cell$')
     name: str
-    capacity_c: float = Field(gt=0.0, description="charge per cell [C]")
+    capacity_c: float = Field(gt=0.0, description='charge per cell [C]')
     functions: dict[str, list[float]]
     rate_coeff: float = Field(0.0, ge=0.0, lt=1.0)
     temp_coeff_per_k: float = Field(0.0, ge=-0.05, le=0.05)
@@ -174,23 +174,23 @@ class CellParameters(BaseModel):
     heat_capacity_j_per_k: float = Field(45.0, gt=0.0)
     thermal_resistance_k_per_w: float = Field(15.0, gt=0.0)
 
-    @field_validator("functions")
+    @field_validator('functions')
     @classmethod
     def _check_functions(cls, v: dict[str, list[float]]) -> dict[str, list[float]]:
         missing = [k for k in FUNC_NAMES if k not in v]
         unknown = [k for k in v if k not in FUNC_NAMES]
         if missing or unknown:
-            raise ValueError(f"functions: missing {missing}, unknown {unknown}; need {list(FUNC_NAMES)}")
+            raise ValueError(f'functions: missing {missing}, unknown {unknown}; need {list(FUNC_NAMES)}')
         for k, c in v.items():
             if len(c) != 6 or not all(math.isfinite(float(a)) for a in c):
-                raise ValueError(f"functions.{k}: need 6 finite coefficients [a, b, c, d, e, f]")
+                raise ValueError(f'functions.{k}: need 6 finite coefficients [a, b, c, d, e, f]')
         # every R and C must be positive over the SOC range
         s = np.linspace(SOC_RC_FLOOR, 1.0, 201)
         for k in FUNC_NAMES[1:]:
             a, b, c, d, e, f = v[k]
             val = a * np.exp(b * s) + c + d * s + e * s**2 + f * s**3
             if np.any(val <= 0.0):
-                raise ValueError(f"functions.{k}: must be positive for SOC in [{SOC_RC_FLOOR}, 1]")
+                raise ValueError(f'functions.{k}: must be positive for SOC in [{SOC_RC_FLOOR}, 1]')
         return v
 
     def to_array(self) -> np.ndarray:
@@ -214,25 +214,25 @@ class CellParameters(BaseModel):
 
 def builtin_config_dir(kind: str) -> Path:
     """Directory of built-in configs of ``kind`` (vehicles, packs, missions, trials)."""
-    return Path(str(files("hail_sim") / "config" / kind))
+    return Path(str(files('hail_sim') / 'config' / kind))
 
 
 def resolve_config(name_or_path: str | Path, kind: str) -> Path:
     """A user path if it exists, else the built-in ``config/<kind>/<name>.yaml``."""
     p = Path(name_or_path)
-    if p.suffix in (".yaml", ".yml") and p.exists():
+    if p.suffix in ('.yaml', '.yml') and p.exists():
         return p
-    cand = builtin_config_dir(kind) / f"{name_or_path}.yaml"
+    cand = builtin_config_dir(kind) / f'{name_or_path}.yaml'
     if cand.exists():
         return cand
     if p.exists():
         return p
-    raise FileNotFoundError(f"no {kind} config named {name_or_path!r} (looked for {p} and {cand})")
+    raise FileNotFoundError(f'no {kind} config named {name_or_path!r} (looked for {p} and {cand})')
 
 
 def load_cell_parameters(name_or_path: str | Path) -> CellParameters:
     """Load a cell parameter set: ``"cgr18650a"``, ``"chen2006"`` or a YAML path."""
-    path = resolve_config(name_or_path, "packs")
+    path = resolve_config(name_or_path, 'packs')
     with open(path) as fh:
         data = yaml.safe_load(fh)
     return CellParameters.model_validate(data)
@@ -246,7 +246,7 @@ def load_cell_parameters(name_or_path: str | Path) -> CellParameters:
 class ThermalSettings(BaseModel):
     """Optional override of the cell's lumped thermal constants."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra='forbid')
     heat_capacity_j_per_k: float = Field(gt=0.0)
     thermal_resistance_k_per_w: float = Field(gt=0.0)
 
@@ -273,9 +273,9 @@ class PackModel:
         if not isinstance(cell, CellParameters):
             cell = load_cell_parameters(cell)
         if int(n_series) < 1 or int(m_parallel) < 1:
-            raise ValueError("n_series and m_parallel must be >= 1")
+            raise ValueError('n_series and m_parallel must be >= 1')
         if not 0.0 <= soc <= 1.0:
-            raise ValueError("soc must be in [0, 1]")
+            raise ValueError('soc must be in [0, 1]')
         self.cell = cell
         self.n_series = int(n_series)
         self.m_parallel = int(m_parallel)
@@ -296,7 +296,7 @@ class PackModel:
     def set_state(self, state: np.ndarray) -> None:
         state = np.asarray(state, dtype=np.float64)
         if state.shape != (X_SIZE,):
-            raise ValueError(f"state must have shape ({X_SIZE},)")
+            raise ValueError(f'state must have shape ({X_SIZE},)')
         self._x[:] = state
 
     @property
@@ -325,10 +325,12 @@ class PackModel:
 
     def advance(self, current_a: float, dt_s: float) -> None:
         if not dt_s > 0.0:
-            raise ValueError("dt_s must be > 0")
+            raise ValueError('dt_s must be > 0')
         cell_advance(self.params, self._x, float(current_a) / self.m_parallel, float(dt_s), self.ambient_c)
 
     def current_for_power(self, power_w: float, v_min_cell: float = 0.0) -> float:
         """Pack current that delivers ``power_w`` at the terminals at the present state."""
-        i_cell = cell_current_for_power(self.params, self._x, power_w / (self.n_series * self.m_parallel), v_min_cell)
+        i_cell = cell_current_for_power(
+            self.params, self._x, power_w / (self.n_series * self.m_parallel), v_min_cell
+        )
         return float(i_cell) * self.m_parallel

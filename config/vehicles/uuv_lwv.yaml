@@ -1,0 +1,86 @@
+# UUV light-weight vehicle (LWV). Source: seed thesis appendix A.1 (Tavernini 2009), every parameter
+# of the initialization file, with units. Readings and corrections: docs/models.md (P = 4 poles and
+# the propeller table against motor shaft speed reproduce the seed's results; the literal appendix
+# values are kept as seed_* keys and not used).
+kind: uuv_vehicle
+name: uuv_lwv
+description: Light-weight vehicle class, 240 kg, 7s x 111p CGR18650A pack
+seed_timing:
+  sample_time: 12 us                 # T_sample (this file says 12 us; the text and the MP file 11 us)
+  io_period: 1 ms                    # T_quanser_sample = round(.001/T_sample)*T_sample
+  slower_decimation_period: 10 ms    # Slower_decimation = round(0.01/T_sample) steps
+  faster_decimation_period: 0.5 ms   # Faster_decimation = round(0.0005/T_sample) steps
+pack:
+  cell: cgr18650a
+  n_series: 7                        # Battery_number
+  m_parallel: 111                    # Batt_num_par
+  alt_n_series: 14                   # Battery_number2 (state 2, not simulated)
+  alt_m_parallel: 44                 # Batt_num_par2
+  initial_soc: 0.85                  # Initial_SOC
+  soc_threshold: 0.2                 # SOC_threshhold
+  init_term_voltage: 4.018198 V      # Init_term_voltage (per cell)
+  cell_capacity: 7232.36 C           # Q_bat_max (a charge per cell; the seed comment says J)
+  initial_temperature: 25 degC
+  ambient_temperature: 25 degC
+  max_pack_current: 450 A            # runaway trip: ~2C per cell
+  min_cell_voltage: 2.5 V
+hil:
+  undervolt: 15 V                    # V_batt_undervolt (3 V per cell, 5-cell test pack)
+  overvolt: 21 V                     # V_batt_overvolt (4.2 V per cell)
+  dc_supply_current: 3.0 A           # I_dc_supply
+  prgm_trim: 0 A                     # I_prgm_trim
+  cmd_quantization: 20 mA            # i_dc_load_cmd_quantization_intv
+  cells_in_test_pack: 5              # Cells_in_pack
+  gpib_sample_time: 0.25 s           # T_gpib_device_sample
+  dc_load_addr: 1                    # dc_load_addr
+  icmd2vprgm_trim: 0.98814229        # Icmd2Vprgm_gain = 10/I_dc_cmd_upperlimit * 1/1.012
+  vmon2vpack_gain: 6.0543197         # Vmon2Vpack_gain = 60/10*19.55/19.3742
+propeller:
+  omega: {unit: rad/s, values: [0, 52.36, 104.72, 157.08, 188.50, 209.44, 261.80, 314.16, 366.52, 376.99, 418.88, 471.24, 523.60, 565.49, 575.96, 628.32, 680.68, 733.04]}   # IM_fan_omega
+  torque: {unit: N*m, values: [0, 0.363, 0.561, 0.603, 0.614, 0.621, 0.683, 0.868, 0.950, 0.992, 1.134, 1.269, 1.460, 1.700, 1.750, 2.044, 2.262, 2.618]}                 # IM_fan_torque
+  efficiency: 0.7                    # eq. 4.7
+  gear_ratio: 1.0                    # table read against motor shaft speed (models.md 2)
+  seed_gear_ratio: 1.0               # G
+drive:
+  bus_voltage: 168 V
+  intermediate_voltage: 84 V
+  boost_device_drop: 1 V
+  r_igbt: 2.2 mohm                   # R_IGBT
+  v_igbt: 1 V                        # V_IGBT
+  v_dcmax: 28 V                      # V_dcmax (conflicts with the 168 V bus; unused)
+  torque_limit: 3 N*m                # T_dcmax
+  current_limit: 50 A                # IM_CL
+  current_regulator_gain: 50         # CR_gain
+  hysteresis_band: 0.2 A             # ours: above the 0.11 A per-step overshoot at 11 us
+  speed_kp: 0.1                      # N*m per m/s (ours)
+  speed_ki: 0.2                      # N*m per m (ours)
+machine:
+  ld: 11.4 mH                        # Ld
+  lq: 11.4 mH                        # Lq
+  bm: 0 N*m*s                        # Bm
+  poles: 4                           # models.md 2 reading
+  seed_poles: 40                     # literal appendix P (cannot run on a 168 V bus)
+  rs: 2.98 ohm                       # rs
+  flux: 0.156 Wb                     # flux (lambda_m)
+  inertia: 1.79e-4 kg*m^2            # J
+hull:
+  init_speed: 0 m/s                  # init_veh_speed
+  ambient_velocity: 0 m/s            # Va
+  fan_area: 0.0163 m^2               # fan_area (unused by eq. 4.8)
+  prop_radius: 0.05 m                # prop_radius (unused)
+  rho: 1000 kg/m^3                   # Rho
+  c_drag: 0.3                        # C_drag
+  frontal_area: 0.0823 m^2           # frontal_area
+  gravity: 9.81 m/s^2                # grav_const
+  total_mass: 240 kg                 # Total_mass
+  effective_mass: 240 kg             # M_effective
+  fg: 100                            # FG (unused)
+  mass_dynamics: false
+loads:
+  controls: 20 W                     # P_controls
+  active_sonar: 50 W                 # active_p
+  passive_sonar: 10 W                # passive_p
+  comm_gps: 10 W                     # gps_p
+  floor_mapping: 25 W                # floor_p
+  ocean_characterization: 10 W       # water_p
+  payload_deployment: 40 W           # payload_p

@@ -1,0 +1,475 @@
+"""Configuration models and loaders: UUV vehicles, missions, trials (pydantic, ``extra="forbid"``).
+
+Dimensional values carry units (see :mod:`hail_sim.units`). Everything is validated on load:
+unknown keys, missing values, wrong units, out-of-range values and a plant step too large for the
+switching model are rejected with a message that names the key (:class:`ConfigError`).
+
+Trial files are open for later sections: the top level is ``kind, name, vehicle, mission, sim,
+output`` plus any *registered* section (:func:`register_trial_section`). ``bench``, ``limits`` and
+``timing`` are pre-registered as free-form mappings until their owners register a model for them;
+any other unknown top-level key is rejected.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .battery import CellParameters, load_cell_parameters, resolve_config
+from .units import Q, QList
+
+
+class ConfigError(ValueError):
+    """Invalid configuration; the message names the offending key(s)."""
+
+
+def _fmt_validation_error(err: ValidationError, source: str) -> str:
+    lines = [f'invalid configuration in {source}:']
+    for e in err.errors():
+        loc = '.'.join(str(p) for p in e['loc']) or '<top level>'
+        msg = e['msg']
+        if e['type'] == 'extra_forbidden':
+            msg = 'unknown key'
+        elif e['type'] == 'missing':
+            msg = 'missing value'
+        lines.append(f'  {loc}: {msg}')
+    return '\n'.join(lines)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra='forbid', frozen=True)
+
+
+# ------------------------------------------------------------------------------------------------
+# vehicle
+# ------------------------------------------------------------------------------------------------
+
+
+class PackConfig(_Strict):
+    cell: str = Field(description='cell parameter set name (config/packs) or YAML path')
+    n_series: int = Field(ge=1, le=1000)
+    m_parallel: int = Field(ge=1, le=10000)
+    alt_n_series: int | None = Field(None, ge=1, description='seed Battery_number2 (second config, unused)')
+    alt_m_parallel: int | None = Field(None, ge=1, description='seed Batt_num_par2 (unused)')
+    initial_soc: float = Field(ge=0.0, le=1.0)
+    soc_threshold: float = Field(ge=0.0, le=1.0)
+    init_term_voltage: Q('V') = Field(gt=0.0, description='seed Init_term_voltage, per cell at initial SOC')
+    cell_capacity: Q('C') = Field(gt=0.0, description='seed Q_bat_max (a charge per cell)')
+    initial_temperature: Q('degC') = Field(25.0, ge=-40.0, le=80.0)
+    ambient_temperature: Q('degC') = Field(25.0, ge=-40.0, le=80.0)
+    max_pack_current: Q('A') = Field(gt=0.0, description='runaway-current trip for the simulation')
+    min_cell_voltage: Q('V') = Field(2.5, ge=0.0, description='voltage-collapse floor for the power solve')
+
+
+class HilConfig(_Strict):
+    """Seed bench parameters (appendix A 'HIL sim parameters'); recorded for the bridge."""
+
+    undervolt: Q('V') = Field(gt=0.0)
+    overvolt: Q('V') = Field(gt=0.0)
+    dc_supply_current: Q('A') = Field(ge=0.0)
+    prgm_trim: Q('A')
+    cmd_quantization: Q('A') = Field(gt=0.0)
+    cells_in_test_pack: int = Field(ge=1)
+    gpib_sample_time: Q('s') = Field(gt=0.0)
+    dc_load_addr: int = Field(ge=0)
+    icmd2vprgm_trim: float = Field(gt=0.0, description='second term of Icmd2Vprgm_gain (1/1.012)')
+    vmon2vpack_gain: float = Field(gt=0.0, description='V/V, 60/10*19.55/19.3742')
+
+
+class PropellerConfig(_Strict):
+    omega: QList('rad/s')
+    torque: QList('N*m')
+    efficiency: float = Field(gt=0.0, le=1.0)
+    gear_ratio: float = Field(gt=0.0, description='table speed = gear_ratio * motor shaft speed')
+    seed_gear_ratio: float = Field(gt=0.0, description='literal appendix G (not used, models.md 2)')
+
+    @model_validator(mode='after')
+    def _table(self):
+        if len(self.omega) != len(self.torque):
+            raise ValueError('omega and torque tables need the same length')
+        if len(self.omega) < 2 or any(b <= a for a, b in zip(self.omega, self.omega[1:], strict=False)):
+            raise ValueError('omega table must be strictly increasing with at least 2 points')
+        if self.omega[0] != 0.0 or self.torque[0] != 0.0:
+            raise ValueError('the propeller table must start at (0 rad/s, 0 N*m)')
+        return self
+
+
+class DriveConfig(_Strict):
+    bus_voltage: Q('V') = Field(gt=0.0, description='motor bus after the second boost stage')
+    intermediate_voltage: Q('V') = Field(gt=0.0, description='first boost stage output')
+    boost_device_drop: Q('V') = Field(ge=0.0)
+    r_igbt: Q('ohm') = Field(ge=0.0)
+    v_igbt: Q('V') = Field(ge=0.0)
+    v_dcmax: Q('V') = Field(gt=0.0, description='seed V_dcmax (conflicts with the 168 V bus; unused)')
+    torque_limit: Q('N*m') = Field(gt=0.0)
+    current_limit: Q('A') = Field(gt=0.0, description='seed IM_CL, switch (phase peak) current limit')
+    current_regulator_gain: float = Field(gt=0.0, description='seed CR_gain (recorded)')
+    hysteresis_band: Q('A') = Field(gt=0.0)
+    speed_kp: float = Field(ge=0.0, description='N*m per m/s')
+    speed_ki: float = Field(ge=0.0, description='N*m per m')
+
+
+class MachineConfig(_Strict):
+    ld: Q('H') = Field(gt=0.0)
+    lq: Q('H') = Field(gt=0.0)
+    bm: Q('N*m*s') = Field(ge=0.0)
+    poles: int = Field(ge=2, le=100)
+    seed_poles: int = Field(ge=2, description='literal appendix P (not used, models.md 2)')
+    rs: Q('ohm') = Field(gt=0.0)
+    flux: Q('Wb') = Field(gt=0.0)
+    inertia: Q('kg*m^2') = Field(gt=0.0)
+
+    @model_validator(mode='after')
+    def _even(self):
+        if self.poles % 2:
+            raise ValueError('poles must be even')
+        return self
+
+
+class HullConfig(_Strict):
+    init_speed: Q('m/s') = Field(ge=0.0)
+    ambient_velocity: Q('m/s')
+    fan_area: Q('m^2') = Field(ge=0.0, description='unused by eq. 4.8')
+    prop_radius: Q('m') = Field(ge=0.0, description='unused by eq. 4.8')
+    rho: Q('kg/m^3') = Field(gt=0.0)
+    c_drag: float = Field(gt=0.0, le=5.0)
+    frontal_area: Q('m^2') = Field(gt=0.0)
+    gravity: Q('m/s^2') = Field(gt=0.0)
+    total_mass: Q('kg') = Field(gt=0.0)
+    effective_mass: Q('kg') = Field(gt=0.0)
+    fg: float = Field(description='seed FG (unused)')
+    mass_dynamics: bool = Field(False, description='integrate M dv/dt instead of the algebraic eq. 4.8')
+
+
+LOAD_NAMES = (
+    'active_sonar',
+    'passive_sonar',
+    'comm_gps',
+    'floor_mapping',
+    'ocean_characterization',
+    'payload_deployment',
+)
+
+
+class LoadsConfig(_Strict):
+    controls: Q('W') = Field(ge=0.0, description='P_controls, always on, battery side')
+    active_sonar: Q('W') = Field(ge=0.0)
+    passive_sonar: Q('W') = Field(ge=0.0)
+    comm_gps: Q('W') = Field(ge=0.0)
+    floor_mapping: Q('W') = Field(ge=0.0)
+    ocean_characterization: Q('W') = Field(ge=0.0)
+    payload_deployment: Q('W') = Field(ge=0.0)
+
+
+class SeedTiming(_Strict):
+    sample_time: Q('s') = Field(gt=0.0, description='seed T_sample (the trial sets the step)')
+    io_period: Q('s') = Field(gt=0.0, description='seed T_quanser_sample')
+    slower_decimation_period: Q('s') = Field(gt=0.0)
+    faster_decimation_period: Q('s') = Field(gt=0.0)
+
+
+class VehicleConfig(_Strict):
+    kind: Literal['uuv_vehicle']
+    name: str
+    description: str = ''
+    seed_timing: SeedTiming
+    pack: PackConfig
+    hil: HilConfig
+    propeller: PropellerConfig
+    drive: DriveConfig
+    machine: MachineConfig
+    hull: HullConfig
+    loads: LoadsConfig
+
+    @model_validator(mode='after')
+    def _consistency(self):
+        if self.drive.intermediate_voltage >= self.drive.bus_voltage:
+            raise ValueError('drive.intermediate_voltage must be below drive.bus_voltage')
+        if self.pack.soc_threshold >= self.pack.initial_soc:
+            raise ValueError('pack.soc_threshold must be below pack.initial_soc')
+        return self
+
+    def cell(self) -> CellParameters:
+        return load_cell_parameters(self.pack.cell)
+
+
+# ------------------------------------------------------------------------------------------------
+# mission
+# ------------------------------------------------------------------------------------------------
+
+
+class LoadInterval(_Strict):
+    load: Literal[LOAD_NAMES]  # type: ignore[valid-type]
+    start: Q('s') = Field(ge=0.0)
+    end: Q('s')
+    repeat_every: Q('s') | None = Field(None, gt=0.0, description='repeat the interval with this period')
+
+    @model_validator(mode='after')
+    def _order(self):
+        if self.end <= self.start:
+            raise ValueError('end must be after start')
+        if self.repeat_every is not None and self.repeat_every < self.end - self.start:
+            raise ValueError('repeat_every must be at least end - start')
+        return self
+
+
+class SpeedProfile(_Strict):
+    time: QList('s')
+    speed: QList('m/s')
+    interpolation: Literal['linear', 'step'] = 'linear'
+
+    @model_validator(mode='after')
+    def _check(self):
+        if len(self.time) != len(self.speed):
+            raise ValueError('time and speed need the same length')
+        if self.time[0] != 0.0 or any(b <= a for a, b in zip(self.time, self.time[1:], strict=False)):
+            raise ValueError('time must start at 0 and increase strictly')
+        if any(v < 0.0 or v > 10.0 for v in self.speed):
+            raise ValueError('speed must be within [0, 10] m/s')
+        return self
+
+
+class MissionConfig(_Strict):
+    kind: Literal['uuv_mission']
+    name: str
+    description: str = ''
+    duration: Q('s') = Field(gt=0.0, le=30 * 86400.0)
+    soc_stop: float = Field(ge=0.0, le=1.0)
+    speed_profile: SpeedProfile
+    payload_schedule: list[LoadInterval] = Field(default_factory=list)
+
+
+# ------------------------------------------------------------------------------------------------
+# trial
+# ------------------------------------------------------------------------------------------------
+
+
+class SimSection(_Strict):
+    fidelity: Literal['switching', 'averaged'] = 'switching'
+    switching_step: Q('s') = Field(gt=0.0, le=1e-3)
+    averaged_step: Q('s') = Field(gt=0.0, le=0.1)
+    io_period: Q('s') = Field(gt=0.0, le=1.0)
+    averaged_io_period: Q('s') | None = Field(
+        None, gt=0.0, le=1.0, description='I/O period for the averaged plant'
+    )
+    battery_source: Literal['internal', 'external'] = 'internal'
+
+
+class OutputSection(_Strict):
+    dir: str = 'out'
+    decimation_period: Q('s') = Field(1.0, gt=0.0)
+    plots: bool = True
+    progress: bool = True
+
+
+_TRIAL_SECTIONS: dict[str, type[BaseModel] | None] = {'bench': None, 'limits': None, 'timing': None}
+
+
+def register_trial_section(name: str, model: type[BaseModel] | None) -> None:
+    """Allow a top-level trial section ``name``, validated by ``model`` (None = free-form mapping)."""
+    if name in TrialConfig.model_fields:
+        raise ValueError(f'{name!r} is a core trial key')
+    _TRIAL_SECTIONS[name] = model
+
+
+class TrialConfig(BaseModel):
+    """A trial: vehicle + mission + sim settings + output, plus registered sections."""
+
+    model_config = ConfigDict(extra='allow', frozen=True)
+
+    kind: Literal['trial']
+    name: str
+    description: str = ''
+    vehicle: str
+    mission: str
+    sim: SimSection
+    output: OutputSection = OutputSection()
+
+    @model_validator(mode='before')
+    @classmethod
+    def _sections(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for key, val in list(data.items()):
+                if key in cls.model_fields:
+                    continue
+                if key not in _TRIAL_SECTIONS:
+                    raise ValueError(f'unknown key {key!r} (registered sections: {sorted(_TRIAL_SECTIONS)})')
+                model = _TRIAL_SECTIONS[key]
+                if model is None:
+                    if not isinstance(val, dict):
+                        raise ValueError(f'section {key!r} must be a mapping')
+                else:
+                    try:
+                        data = {**data, key: model.model_validate(val)}
+                    except ValidationError as e:
+                        raise ValueError(f'section {key!r}: {_fmt_validation_error(e, key)}') from None
+        return data
+
+    def section(self, name: str) -> Any:
+        return (self.model_extra or {}).get(name)
+
+
+class ResolvedTrial(BaseModel):
+    """A trial with its vehicle, mission and cell loaded and cross-checked."""
+
+    model_config = ConfigDict(frozen=True, arbitrary_types_allowed=True)
+
+    trial: TrialConfig
+    vehicle: VehicleConfig
+    mission: MissionConfig
+    cell: CellParameters
+    source: str = ''
+
+    @property
+    def fidelity(self) -> str:
+        return self.trial.sim.fidelity
+
+    def step(self, fidelity: str | None = None) -> float:
+        f = fidelity or self.fidelity
+        return self.trial.sim.switching_step if f == 'switching' else self.trial.sim.averaged_step
+
+    def io_period(self, fidelity: str | None = None) -> float:
+        f = fidelity or self.fidelity
+        if f == 'averaged' and self.trial.sim.averaged_io_period is not None:
+            return self.trial.sim.averaged_io_period
+        return self.trial.sim.io_period
+
+
+# ------------------------------------------------------------------------------------------------
+# loading
+# ------------------------------------------------------------------------------------------------
+
+
+def _read_yaml(path: Path) -> dict:
+    with open(path) as fh:
+        data = yaml.safe_load(fh)
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: expected a mapping at the top level')
+    return data
+
+
+def _validate(model: type[BaseModel], data: dict, source: str):
+    try:
+        return model.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(_fmt_validation_error(e, source)) from None
+
+
+def load_vehicle(name_or_path: str | Path) -> VehicleConfig:
+    path = resolve_config(name_or_path, 'vehicles')
+    return _validate(VehicleConfig, _read_yaml(path), str(path))
+
+
+def load_mission(name_or_path: str | Path) -> MissionConfig:
+    path = resolve_config(name_or_path, 'missions')
+    return _validate(MissionConfig, _read_yaml(path), str(path))
+
+
+def switching_step_limit(vehicle: VehicleConfig) -> float:
+    """Largest step the switching model accepts: the current may move at most one hysteresis band
+    per step, (2/3) V_bus h / L <= band, and h must resolve the electrical time constant L/r."""
+    lmin = min(vehicle.machine.ld, vehicle.machine.lq)
+    h_band = vehicle.drive.hysteresis_band * lmin / ((2.0 / 3.0) * vehicle.drive.bus_voltage)
+    h_tau = 0.05 * lmin / vehicle.machine.rs
+    return min(h_band, h_tau)
+
+
+def _dirs_relative(name: str, base: Path) -> str | Path:
+    p = Path(name)
+    if p.suffix in ('.yaml', '.yml') and not p.is_absolute() and (base / p).exists():
+        return base / p
+    return name
+
+
+def resolve_trial(trial: TrialConfig, base_dir: Path | None = None, source: str = '<trial>') -> ResolvedTrial:
+    base = base_dir or Path.cwd()
+    try:
+        vehicle = load_vehicle(_dirs_relative(trial.vehicle, base))
+        mission = load_mission(_dirs_relative(trial.mission, base))
+        cell = load_cell_parameters(_dirs_relative(vehicle.pack.cell, base))
+    except FileNotFoundError as e:
+        raise ConfigError(f'{source}: {e}') from None
+    except ValidationError as e:
+        raise ConfigError(_fmt_validation_error(e, 'pack.cell')) from None
+    sim = trial.sim
+    errors = []
+    hmax = switching_step_limit(vehicle)
+    if sim.switching_step > hmax * (1.0 + 1e-12):
+        errors.append(
+            f'  sim.switching_step: {sim.switching_step * 1e6:.3g} us is too large for the switching model '
+            f'(limit {hmax * 1e6:.3g} us: (2/3) V_bus h / L must not exceed drive.hysteresis_band)'
+        )
+    for key, period, step in (
+        ('sim.io_period', sim.io_period, sim.switching_step),
+        ('sim.io_period', sim.io_period, sim.averaged_step),
+        ('sim.averaged_io_period', sim.averaged_io_period, sim.averaged_step),
+    ):
+        if period is None:
+            continue
+        if key == 'sim.io_period' and step == sim.averaged_step and sim.averaged_io_period is not None:
+            continue
+        n = period / step
+        if n < 0.999:
+            errors.append(f'  {key}: must be at least one plant step ({step:g} s)')
+        elif abs(n - round(n)) > 1e-6 * n and abs(round(n) * step - period) > 0.01 * period:
+            errors.append(f'  {key}: {period:g} s is not close to a whole number of {step:g} s steps')
+    # the averaged plant's mechanics are semi-implicit and stable at any step; its speed loop runs
+    # at the I/O period: keep that below the vehicle's slowest dynamics
+    if sim.averaged_io_period is not None and sim.averaged_io_period > 0.5:
+        errors.append('  sim.averaged_io_period: must be <= 0.5 s for the speed loop')
+    init_v = cell.ocv(vehicle.pack.initial_soc)
+    if abs(init_v - vehicle.pack.init_term_voltage) > 0.01:
+        errors.append(
+            f'  pack.init_term_voltage: {vehicle.pack.init_term_voltage:.6f} V disagrees with cell '
+            f'{cell.name} Voc({vehicle.pack.initial_soc}) = {init_v:.6f} V'
+        )
+    if abs(cell.capacity_c - vehicle.pack.cell_capacity) > 1e-6 * cell.capacity_c:
+        errors.append(f'  pack.cell_capacity: {vehicle.pack.cell_capacity} C disagrees with cell {cell.name}')
+    if mission.soc_stop >= vehicle.pack.initial_soc:
+        errors.append('  mission.soc_stop: must be below pack.initial_soc')
+    if vehicle.pack.n_series * 4.2 >= vehicle.drive.intermediate_voltage:
+        errors.append('  pack.n_series: pack voltage must stay below drive.intermediate_voltage (boost)')
+    if errors:
+        raise ConfigError(f'invalid configuration in {source}:\n' + '\n'.join(errors))
+    return ResolvedTrial(trial=trial, vehicle=vehicle, mission=mission, cell=cell, source=source)
+
+
+def load_trial(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> ResolvedTrial:
+    """Load, validate and resolve a trial (built-in name or path). ``overrides`` are merged into
+    the trial's ``sim`` section (e.g. ``{"fidelity": "averaged"}``) before validation."""
+    path = resolve_config(name_or_path, 'trials')
+    data = _read_yaml(path)
+    if overrides:
+        data = {**data, 'sim': {**(data.get('sim') or {}), **overrides}}
+    trial = _validate(TrialConfig, data, str(path))
+    return resolve_trial(trial, base_dir=path.parent, source=str(path))
+
+
+def trial_from_dict(data: dict, base_dir: Path | None = None, source: str = '<dict>') -> ResolvedTrial:
+    trial = _validate(TrialConfig, data, source)
+    return resolve_trial(trial, base_dir=base_dir, source=source)
+
+
+def knots(v: float) -> float:
+    return v * 3600.0 / 1852.0
+
+
+__all__ = [
+    'ConfigError',
+    'VehicleConfig',
+    'MissionConfig',
+    'TrialConfig',
+    'ResolvedTrial',
+    'load_vehicle',
+    'load_mission',
+    'load_trial',
+    'trial_from_dict',
+    'register_trial_section',
+    'switching_step_limit',
+    'knots',
+    'math',
+]

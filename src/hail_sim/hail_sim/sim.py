@@ -1,0 +1,218 @@
+"""Pure-simulation runs: mission loop, decimated time series, summary, outputs.
+
+:func:`run` drives a :class:`hail_sim.plant.Plant` through its mission in chunks of I/O periods,
+keeps a decimated time series (one row per ``output.decimation_period``; nothing per step or per
+period is kept), stops at the mission duration or the SOC stop, and returns a :class:`RunResult`.
+:func:`write_outputs` writes ``timeseries.npz`` (one array per column), ``summary.json`` and PNG plots.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import uuv_kernel as K
+from .config import ResolvedTrial
+from .plant import Plant, SimulationError
+
+SOC_ENDURANCE = 0.2
+
+
+@dataclass
+class RunResult:
+    trial: str
+    fidelity: str
+    step_s: float
+    io_period_s: float
+    series: dict[str, np.ndarray]
+    summary: dict
+    error: str | None = None
+    last_good_state: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def predicted_endurance(
+    run_length_s: float, soc0: float, soc_end: float, soc_stop: float = SOC_ENDURANCE
+) -> float:
+    """The seed's extrapolation: time to reach ``soc_stop`` at the run's mean SOC rate."""
+    used = soc0 - soc_end
+    if used <= 0.0:
+        return math.inf
+    return run_length_s * (soc0 - soc_stop) / used
+
+
+def hms(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return 'inf'
+    s = int(round(seconds))
+    return f'{s // 3600}:{(s % 3600) // 60:02d}:{s % 60:02d}'
+
+
+def run(
+    rt: ResolvedTrial,
+    fidelity: str | None = None,
+    duration_s: float | None = None,
+    progress: bool | None = None,
+    chunk_s: float = 1.0,
+    decimation_s: float | None = None,
+) -> RunResult:
+    """Run the trial's mission (or its first ``duration_s`` seconds)."""
+    plant = Plant(rt, fidelity)
+    fidelity = plant.fidelity
+    tio = plant.io_period
+    duration = rt.mission.duration if duration_s is None else min(duration_s, rt.mission.duration)
+    n_total = int(round(duration / tio))
+    dec = decimation_s if decimation_s is not None else rt.trial.output.decimation_period
+    d_periods = max(1, int(round(dec / tio)))
+    chunk = max(d_periods, int(round(chunk_s / tio)) // d_periods * d_periods)
+    rows: list[np.ndarray] = []
+    soc0 = plant.soc
+    show = rt.trial.output.progress if progress is None else progress
+    bar = None
+    if show:
+        from tqdm import tqdm
+
+        bar = tqdm(total=round(n_total * tio), unit='sim s', dynamic_ncols=True, desc=rt.trial.name)
+    error = None
+    t_wall = time.perf_counter()
+    done = 0
+    last_t = 0.0
+    try:
+        while done < n_total:
+            n = min(chunk, n_total - done)
+            out = plant.advance_io_period(n)
+            got = len(out)
+            data = out.data
+            # decimate: the row at the end of each d_periods block (global period numbering)
+            first = (d_periods - 1 - done) % d_periods
+            if got > first:
+                rows.append(data[first:got:d_periods].copy())
+            done += got
+            if bar is not None:
+                bar.update(round(done * tio) - round(last_t))
+                last_t = done * tio
+                bar.set_postfix_str(
+                    f'SOC {plant.soc:.4f} v {data[got - 1, K.COL["speed"]]:.2f} m/s', refresh=False
+                )
+            if plant.status == K.ST_SOC_STOP:
+                if got and (done % d_periods) != 0:
+                    rows.append(data[got - 1 : got].copy())
+                break
+    except SimulationError as e:
+        error = str(e)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t_wall
+    series_arr = np.concatenate(rows) if rows else np.zeros((0, K.N_OUT))
+    series = {name: series_arr[:, i].copy() for i, name in enumerate(K.OUT_COLUMNS)}
+    run_length = plant.t
+    en = plant.energies()
+    soc_end = plant.soc
+    stop = 'error' if error else ('soc_stop' if plant.status == K.ST_SOC_STOP else 'duration')
+    steps = plant.step_index
+    summary = {
+        'trial': rt.trial.name,
+        'vehicle': rt.vehicle.name,
+        'mission': rt.mission.name,
+        'fidelity': fidelity,
+        'step_s': plant.h,
+        'io_period_s': tio,
+        'steps_per_io_period': plant.n_sub,
+        'battery_source': 'internal',
+        'run_length_s': run_length,
+        'run_length_hms': hms(run_length),
+        'stop_reason': stop,
+        'error': error,
+        'energy_wh': en['battery_j'] / 3600.0,
+        'average_power_w': en['battery_j'] / run_length if run_length > 0 else 0.0,
+        'charge_ah': en['charge_c'] / 3600.0,
+        'start_soc': soc0,
+        'end_soc': soc_end,
+        'end_open_circuit_voltage_v': _ocv(plant),
+        'end_cell_temperature_c': float(plant.X[K.X_CELL + 3]),
+        'predicted_endurance_s': predicted_endurance(run_length, soc0, soc_end),
+        'predicted_endurance_hms': hms(predicted_endurance(run_length, soc0, soc_end)),
+        'mean_speed_mps': (float(np.mean(series['speed'])) if len(series['speed']) else 0.0),
+        'energy_breakdown_wh': {k: v / 3600.0 for k, v in en.items() if k.endswith('_j')},
+        'wall_time_s': wall,
+        'ns_per_step': wall / steps * 1e9 if steps else 0.0,
+        'realtime_factor': run_length / wall if wall > 0 else math.inf,
+        'steps': steps,
+    }
+    result = RunResult(rt.trial.name, fidelity, plant.h, tio, series, summary, error)
+    result.last_good_state = {'X': plant.X.copy(), 'XI': plant.XI.copy()}
+    return result
+
+
+def _ocv(plant: Plant) -> float:
+    from .battery import cell_ocv
+
+    return float(plant.rt.vehicle.pack.n_series * cell_ocv(plant.CP, plant.X[K.X_CELL : K.X_CELL + 5]))
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(type(o))
+
+
+def write_outputs(result: RunResult, out_dir: Path, plots: bool = True) -> list[Path]:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    ts = out_dir / 'timeseries.npz'
+    np.savez(ts, **result.series)
+    paths.append(ts)
+    summ = dict(result.summary)
+    for k in ('predicted_endurance_s',):
+        if not math.isfinite(summ[k]):
+            summ[k] = None
+    sp = out_dir / 'summary.json'
+    sp.write_text(json.dumps(summ, indent=2, default=_json_default) + '\n')
+    paths.append(sp)
+    if result.error:
+        st = out_dir / 'last_good_state.npz'
+        np.savez(st, **result.last_good_state)
+        paths.append(st)
+    if plots and len(result.series['t']):
+        paths += _plots(result, out_dir)
+    return paths
+
+
+def _plots(result: RunResult, out_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    s = result.series
+    th = s['t'] / 3600.0
+    specs = [
+        ('speed', 'speed [m/s]', [('speed', 'speed'), ('speed_cmd', 'command')]),
+        ('power', 'power [W]', [('p_bat', 'battery'), ('p_bus', 'motor bus'), ('p_payload', 'payload')]),
+        ('current', 'pack current [A]', [('i_bat', 'pack')]),
+        ('voltage', 'pack voltage [V]', [('v_bat', 'pack')]),
+        ('soc', 'SOC', [('soc', 'SOC')]),
+    ]
+    paths = []
+    for name, ylabel, curves in specs:
+        fig, ax = plt.subplots(figsize=(8, 3.2), dpi=100)
+        for col, label in curves:
+            ax.plot(th, s[col], label=label, lw=1.0)
+        ax.set_xlabel('time [h]')
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.set_title(f'{result.trial} ({result.fidelity})')
+        if len(curves) > 1:
+            ax.legend(loc='best', fontsize=8)
+        fig.tight_layout()
+        p = out_dir / f'{name}.png'
+        fig.savefig(p)
+        plt.close(fig)
+        paths.append(p)
+    return paths
