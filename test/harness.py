@@ -135,6 +135,14 @@ class NodeProcess:
         if self.proc and self.proc.poll() is None:
             os.kill(self.proc.pid, sig)
 
+    def kill(self) -> int:
+        """SIGKILL by PID (a crash), then remove the Fast DDS shared memory it leaves behind."""
+        self.send_signal(signal.SIGKILL)
+        rc = self.wait_exit(30)
+        self.killed = True
+        fastdds_shm_clean()
+        return rc
+
     def stop(self, timeout: float = 10.0) -> int | None:
         """SIGINT, then SIGTERM, then SIGKILL, each by PID, until the process is gone."""
         if self.proc is None:

@@ -6,7 +6,7 @@ ament_setup = runpy.run_path(os.path.join(HERE, '..', '..', 'tools', 'ament_pyth
 
 ament_setup(
     HERE,
-    executables={},
+    executables={'recorder': 'hail_supervisor.recorder_node'},
     console_scripts={},
-    install_requires=[],
+    install_requires=['rosbags', 'PyYAML', 'numpy', 'matplotlib'],
 )

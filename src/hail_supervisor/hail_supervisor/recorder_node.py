@@ -1,0 +1,125 @@
+"""hail_recorder: records the HAIL topics into a crash-tolerant rosbag2 MCAP bag.
+
+    ros2 run hail_supervisor recorder --ros-args -p bag_path:=out/trial_bag
+    python -m hail_supervisor.recorder_node --ros-args -p bag_path:=out/bag -p segment_s:=5.0
+
+Subscribes with the contract's QoS (raw CDR, no decode on the hot path) to every contract topic
+(or the keys in `topics`), stamps each message with the node clock (sim time under
+use_sim_time), and writes segments that close every `segment_s` seconds (see bag.py): a kill
+loses at most the open segment. Counts per topic go to /diagnostics once a second.
+"""
+
+from __future__ import annotations
+
+import sys
+from importlib.metadata import PackageNotFoundError, version
+
+import yaml
+
+from hail_msgs_py import contract, convert
+from hail_msgs_py import records as r
+from hail_msgs_py.ros import RecordPublisher, init, parse_node_args, qos_profile, shutdown_exceptions
+
+from .bag import SegmentedBagWriter
+
+PARAMETERS = {
+    'bag_path': 'output bag directory, must not exist (required)',
+    'segment_s': 'seconds between segment closes = the crash-loss bound (default 10.0)',
+    'topics': 'contract topic keys to record (default: all of them)',
+    'custom_data_file': 'YAML mapping stored in the bag metadata (trial config, model parameters)',
+}
+
+
+def software_version() -> str:
+    try:
+        return version('hail_supervisor')
+    except PackageNotFoundError:
+        return 'unknown'
+
+
+def load_custom_data(path: str) -> dict[str, str]:
+    """Mapping from a YAML file; nested values are stored as YAML text."""
+    if not path:
+        return {}
+    with open(path, encoding='utf-8') as f:
+        data = yaml.safe_load(f)
+    if not isinstance(data, dict):
+        raise ValueError(f'custom_data_file {path}: expected a mapping at the top level')
+    return {str(k): v if isinstance(v, str) else yaml.safe_dump(v, sort_keys=False) for k, v in data.items()}
+
+
+def main(argv=None) -> int:
+    _, full = parse_node_args('recorder', __doc__.split('\n')[0], PARAMETERS, argv)
+    rclpy = init(full)
+    from rclpy.node import Node
+
+    node = Node(contract.RECORDER_NODE)
+    bag_path = node.declare_parameter('bag_path', '').value
+    segment_s = node.declare_parameter('segment_s', 10.0).value
+    keys = list(node.declare_parameter('topics', list(contract.TOPICS)).value)
+    custom_file = node.declare_parameter('custom_data_file', '').value
+    log = node.get_logger()
+    writer = None
+    try:
+        if not bag_path:
+            raise ValueError('parameter bag_path is required')
+        unknown = [k for k in keys if k not in contract.TOPICS]
+        if unknown:
+            raise ValueError(f'unknown topic keys in parameter topics: {unknown}')
+        custom = {'hail.software_version': software_version(),
+                  'hail.recorded_topics': ','.join(contract.TOPICS[k].name for k in keys)}
+        custom.update(load_custom_data(custom_file))
+        writer = SegmentedBagWriter(bag_path, segment_s=segment_s, custom_data=custom)
+    except (ValueError, OSError) as e:
+        log.fatal(f'recorder not started: {e}')
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 2
+
+    clock = node.get_clock()
+    received = {k: 0 for k in keys}
+    closed_reported = [0]
+
+    def make_cb(key):
+        spec = contract.TOPICS[key]
+
+        def cb(raw: bytes):
+            writer.write(spec.name, clock.now().nanoseconds, raw)
+            received[key] += 1
+            if writer.segments_closed != closed_reported[0]:
+                closed_reported[0] = writer.segments_closed
+                log.info(f'segment {closed_reported[0]} closed: {sum(received.values())} messages so far')
+        return cb
+
+    subs = []
+    for k in keys:
+        spec = contract.TOPICS[k]
+        writer.add_topic(spec.name, spec.msg_type)
+        subs.append(node.create_subscription(convert.message_class(spec), spec.name, make_cb(k),
+                                             qos_profile(spec.qos), raw=True))
+    diag = RecordPublisher(node, 'diagnostics')
+
+    def publish_diagnostics():
+        entry = r.StatusEntry(r.Level.OK, f'{contract.RECORDER_NODE}: bag', f'recording to {bag_path}',
+                              'rosbags-mcap',
+                              tuple((contract.TOPICS[k].name, str(n)) for k, n in received.items())
+                              + (('segments_closed', str(writer.segments_closed)),))
+        diag.publish(r.DiagnosticsReport(clock.now().nanoseconds, (entry,)))
+
+    node.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, publish_diagnostics)
+    log.info(f'recording {len(keys)} topics to {bag_path} (segments every {segment_s} s)')
+    try:
+        rclpy.spin(node)
+    except shutdown_exceptions():
+        pass
+    finally:
+        writer.close()
+        print(f'bag closed: {bag_path}, {sum(writer.counts.values())} messages, '
+              f'{writer.segments_closed} segments', flush=True)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
