@@ -71,6 +71,7 @@ def pip_prefix(tmp_path_factory):
     (new_site / 'zz_hail_dev_deps.pth').write_text(f'import site; site.addsitedir({str(site)!r})\n')
     res = subprocess.run(
         [sys.executable, '-m', 'pip', 'install', '--quiet', '--no-deps', '--no-build-isolation',
+         '--ignore-installed',  # never uninstall the dev venv's editable copies
          '--prefix', str(prefix), *[str(REPO / 'src' / p) for p in PACKAGES]],
         capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
