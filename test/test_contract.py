@@ -170,4 +170,4 @@ def test_contract_markdown_lists_every_topic_and_service():
 def test_docs_contract_table_is_current():
     from pathlib import Path
     doc = (Path(__file__).resolve().parents[1] / 'docs' / 'contract.md').read_text()
-    assert contract.markdown() in doc, 'docs/contract.md is stale: regenerate with python -m hail_msgs_py.contract'
+    assert contract.markdown() in doc, 'docs/contract.md is stale: python -m hail_msgs_py.contract'

@@ -94,7 +94,8 @@ def test_config_ships_as_package_data(pip_prefix, ros_env):
     code = ('from importlib import resources; import hail_sim, hail_msgs_py; '
             'root = resources.files("hail_sim") / "config"; '
             'print(sorted(p.name for p in root.iterdir())); '
-            'print(sum(1 for d in root.iterdir() if d.is_dir() for f in d.iterdir() if f.name.endswith(".yaml"))); '
+            'print(sum(1 for d in root.iterdir() if d.is_dir()'
+            ' for f in d.iterdir() if f.name.endswith(".yaml"))); '
             'print((resources.files("hail_msgs_py") / "data" / "fastdds_profile.xml").is_file())')
     res = subprocess.run([str(pip_prefix / 'bin' / 'python3'), '-c', code], env=env,
                          capture_output=True, text=True, timeout=60)

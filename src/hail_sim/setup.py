@@ -10,5 +10,6 @@ ament_setup(
     console_scripts={'hail-sim': 'hail_sim.cli:main'},
     install_requires=['numpy', 'numba', 'PyYAML', 'pydantic', 'tqdm', 'matplotlib'],
     # config/ is the repository's top-level config tree (a symlink here), shipped as package data.
-    package_data={'hail_sim': ['config/*/*.yaml', 'config/*/*.csv', 'config/*/*.txt', 'config/*/LICENSE*', 'config/*/NOTICE*']},
+    package_data={'hail_sim': ['config/*/*.yaml', 'config/*/*.csv', 'config/*/*.txt',
+                               'config/*/LICENSE*', 'config/*/NOTICE*']},
 )
