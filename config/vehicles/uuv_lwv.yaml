@@ -52,6 +52,8 @@ drive:
   current_limit: 50 A                # IM_CL
   current_regulator_gain: 50         # CR_gain
   hysteresis_band: 0.2 A             # ours: above the 0.11 A per-step overshoot at 11 us
+  field_weakening: true              # ours: Id* < 0 above the voltage limit (LWV at 5 kt needs it)
+  voltage_utilisation: 1.0           # of (V_bus - 2 V_igbt)/sqrt(3): the linear-range limit of the inverter
   speed_kp: 0.1                      # N*m per m/s (ours)
   speed_ki: 0.2                      # N*m per m (ours)
 machine:

@@ -109,6 +109,12 @@ class DriveConfig(_Strict):
     current_limit: Q('A') = Field(gt=0.0, description='seed IM_CL, switch (phase peak) current limit')
     current_regulator_gain: float = Field(gt=0.0, description='seed CR_gain (recorded)')
     hysteresis_band: Q('A') = Field(gt=0.0)
+    field_weakening: bool = Field(
+        True, description='Id* < 0 above the voltage limit (ours; the seed keeps Id* = 0, models.md 2)'
+    )
+    voltage_utilisation: float = Field(
+        0.9, gt=0.0, le=1.0, description='fraction of (V_bus - 2 V_igbt)/sqrt(3) usable by the current loop'
+    )
     speed_kp: float = Field(ge=0.0, description='N*m per m/s')
     speed_ki: float = Field(ge=0.0, description='N*m per m')
 

@@ -127,6 +127,8 @@ def build_parameters(rt: ResolvedTrial, fidelity: str) -> tuple[np.ndarray, int]
     P[K.P_KT] = 1.5 * (m.poles / 2) * m.flux
     P[K.P_KR] = 1.5 * (m.poles / 2) * (m.ld - m.lq)
     P[K.P_STEPINTERP] = 1.0 if rt.mission.speed_profile.interpolation == 'step' else 0.0
+    P[K.P_FW] = 1.0 if d.field_weakening else 0.0
+    P[K.P_VLIM] = d.voltage_utilisation * (d.bus_voltage - 2.0 * d.v_igbt) / math.sqrt(3.0)
     return P, n_sub
 
 

@@ -70,7 +70,9 @@ P_GD = 35
 P_KT = 36
 P_KR = 37
 P_STEPINTERP = 38
-P_SIZE = 39
+P_FW = 39  # field weakening on/off
+P_VLIM = 40  # phase voltage amplitude limit for field weakening
+P_SIZE = 41
 
 # ---- float state X ----------------------------------------------------------------------------
 X_IQ = 0
@@ -97,7 +99,8 @@ X_E_PROP = 20
 X_E_WATER = 21
 X_E_BATLOSS = 22
 X_PBUS = 23
-X_CELL = 24
+X_IDREF = 24
+X_CELL = 25
 X_SIZE = X_CELL + CELL_X_SIZE
 
 # ---- int state XI -----------------------------------------------------------------------------
@@ -200,7 +203,7 @@ def payload_power(t, pl_t0, pl_t1, pl_rep, pl_p):
 
 
 @njit(cache=True, nogil=True)
-def _steps_switching(P, X, XI, tw, tt, iqref, n_sub):
+def _steps_switching(P, X, XI, tw, tt, iqref, idref, n_sub):
     h = P[P_H]
     vdc = P[P_VDC]
     band = P[P_BAND]
@@ -241,8 +244,8 @@ def _steps_switching(P, X, XI, tw, tt, iqref, n_sub):
         ia = iq * c + idd * s
         ib = iq * cb + idd * sbb
         ic = -ia - ib
-        ra = iqref * c
-        rb = iqref * cb
+        ra = iqref * c + idref * s
+        rb = iqref * cb + idref * sbb
         rc = -ra - rb
         if ia > ra + band:
             sa = 0
@@ -313,7 +316,7 @@ def _steps_switching(P, X, XI, tw, tt, iqref, n_sub):
 
 
 @njit(cache=True, nogil=True)
-def _steps_averaged(P, X, XI, tw, tt, iqref, n_sub):
+def _steps_averaged(P, X, XI, tw, tt, iqref, idref, n_sub):
     h = P[P_H]
     rs = P[P_RS]
     lq = P[P_LQ]
@@ -326,12 +329,13 @@ def _steps_averaged(P, X, XI, tw, tt, iqref, n_sub):
     vf = P[P_VIGBT]
     rig = P[P_RIGBT]
     iq = iqref
-    idd = 0.0
+    idd = idref
     i2 = iq * iq + idd * idd
     amp = math.sqrt(i2)
     pinv = 3.0 * (vf * (2.0 / math.pi) * amp + 0.5 * rig * i2)
-    te = kt * iq
+    te = kt * iq + P[P_KR] * idd * iq
     wm = X[X_WM]
+    ld = P[P_LD]
     th = X[X_TH]
     seg = XI[XI_SEG]
     ebus = 0.0
@@ -340,8 +344,8 @@ def _steps_averaged(P, X, XI, tw, tt, iqref, n_sub):
     for _ in range(n_sub):
         tl, slope, seg = _prop_torque(wm, gear, tw, tt, seg)
         wr = pp * wm
-        vq = rs * iq + wr * flux
-        vd = -wr * lq * iq
+        vq = rs * iq + wr * (flux + ld * idd)
+        vd = rs * idd - wr * lq * iq
         ebus += 1.5 * (vq * iq + vd * idd) + pinv
         esh += te * wm
         eprop += tl * wm
@@ -360,6 +364,27 @@ def _steps_averaged(P, X, XI, tw, tt, iqref, n_sub):
     X[X_E_SHAFT] += esh * h
     X[X_E_PROP] += eprop * h
     return ebus * h, te
+
+
+@njit(cache=True, nogil=True)
+def field_weakening_id(P, wr, iq):
+    """Id* = 0 while the steady-state voltage fits in P_VLIM; above it the (least negative) Id*
+    that brings |v_dq| to the limit, or the Id* of minimum voltage when none does (>= -P_IMAX)."""
+    rs = P[P_RS]
+    b = rs * iq + wr * P[P_FLUX]
+    d = -wr * P[P_LQ] * iq
+    vl = P[P_VLIM]
+    if b * b + d * d <= vl * vl:
+        return 0.0
+    a = wr * P[P_LD]
+    qa = a * a + rs * rs
+    qb = a * b + rs * d
+    disc = qb * qb - qa * (b * b + d * d - vl * vl)
+    if disc >= 0.0:
+        idr = (-qb + math.sqrt(disc)) / qa
+    else:
+        idr = -qb / qa
+    return max(min(idr, 0.0), -P[P_IMAX])
 
 
 @njit(cache=True, nogil=True)
@@ -410,13 +435,19 @@ def advance_periods(
         iqref = teref / P[P_KT]
         imax = P[P_IMAX]
         iqref = min(max(iqref, -imax), imax)
+        idref = 0.0
+        if P[P_FW] > 0.0:
+            idref = field_weakening_id(P, P[P_PP] * X[X_WM], iqref)
+            if iqref * iqref + idref * idref > imax * imax:
+                iqref = math.copysign(math.sqrt(imax * imax - idref * idref), iqref)
+        X[X_IDREF] = idref
         X[X_INT] = integ
         X[X_TEREF] = teref
         X[X_IQREF] = iqref
         if mode == MODE_SWITCHING:
-            ebus, te = _steps_switching(P, X, XI, tw, tt, iqref, n_sub)
+            ebus, te = _steps_switching(P, X, XI, tw, tt, iqref, idref, n_sub)
         else:
-            ebus, te = _steps_averaged(P, X, XI, tw, tt, iqref, n_sub)
+            ebus, te = _steps_averaged(P, X, XI, tw, tt, iqref, idref, n_sub)
         XI[XI_K] += n_sub
         pbus = ebus / tio
         # hull: eq. 4.8 (algebraic) or mass dynamics, from the propeller's power into the water
