@@ -421,7 +421,7 @@ def resolve_trial(trial: TrialConfig, base_dir: Path | None = None, source: str 
         n = period / step
         if n < 0.999:
             errors.append(f'  {key}: must be at least one plant step ({step:g} s)')
-        elif abs(n - round(n)) > 1e-6 * n and abs(round(n) * step - period) > 0.01 * period:
+        elif abs(n - round(n)) > 1e-6 * n and abs(round(n) * step - period) > 0.02 * period:
             errors.append(f'  {key}: {period:g} s is not close to a whole number of {step:g} s steps')
     # the averaged plant's mechanics are semi-implicit and stable at any step; its speed loop runs
     # at the I/O period: keep that below the vehicle's slowest dynamics
