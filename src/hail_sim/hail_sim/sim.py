@@ -69,7 +69,9 @@ def run(
     dec = decimation_s if decimation_s is not None else rt.trial.output.decimation_period
     d_periods = max(1, int(round(dec / tio)))
     chunk = max(d_periods, int(round(chunk_s / tio)) // d_periods * d_periods)
-    rows: list[np.ndarray] = []
+    # the decimated series is preallocated (its size is known): memory does not grow per step
+    series_arr = np.empty((n_total // d_periods + 2, K.N_OUT))
+    n_rows = 0
     soc0 = plant.soc
     show = rt.trial.output.progress if progress is None else progress
     bar = None
@@ -90,7 +92,9 @@ def run(
             # decimate: the row at the end of each d_periods block (global period numbering)
             first = (d_periods - 1 - done) % d_periods
             if got > first:
-                rows.append(data[first:got:d_periods].copy())
+                sel = data[first:got:d_periods]
+                series_arr[n_rows : n_rows + len(sel)] = sel
+                n_rows += len(sel)
             done += got
             if bar is not None:
                 bar.update(round(done * tio) - round(last_t))
@@ -100,7 +104,8 @@ def run(
                 )
             if plant.status == K.ST_SOC_STOP:
                 if got and (done % d_periods) != 0:
-                    rows.append(data[got - 1 : got].copy())
+                    series_arr[n_rows] = data[got - 1]
+                    n_rows += 1
                 break
     except SimulationError as e:
         error = str(e)
@@ -108,8 +113,8 @@ def run(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t_wall
-    series_arr = np.concatenate(rows) if rows else np.zeros((0, K.N_OUT))
-    series = {name: series_arr[:, i].copy() for i, name in enumerate(K.OUT_COLUMNS)}
+    series = {name: series_arr[:n_rows, i].copy() for i, name in enumerate(K.OUT_COLUMNS)}
+    del series_arr
     run_length = plant.t
     en = plant.energies()
     soc_end = plant.soc
