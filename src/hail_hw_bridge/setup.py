@@ -6,7 +6,8 @@ ament_setup = runpy.run_path(os.path.join(HERE, '..', '..', 'tools', 'ament_pyth
 
 ament_setup(
     HERE,
-    executables={},
-    console_scripts={},
+    executables={'hail-bench': 'hail_hw_bridge.emulator', 'bridge': 'hail_hw_bridge.bridge_node'},
+    console_scripts={'hail-bench': 'hail_hw_bridge.emulator:main',
+                     'hail-bridge': 'hail_hw_bridge.bridge_node:main'},
     install_requires=[],
 )

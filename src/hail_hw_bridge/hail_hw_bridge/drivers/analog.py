@@ -1,0 +1,186 @@
+"""Analog I/O backends, the analog-programmed load and the LM35 temperature path.
+
+:class:`AnalogLoad` is the seed's fast path: the current command goes out as a 0-10 V signal on
+an analog output into the load's programming input, and the pack voltage comes back from the
+load's voltage monitor on an analog input, both through the appendix A gain/offset trims. The
+load's SCPI link is used for setup (CC mode, range, limits, external programming on) and for the
+safe state (input off).
+
+:class:`ScpiDaq` is the backend that needs no vendor driver: the bench emulator's DAQ, a SCPI
+instrument with ``AOUT ch,volts`` and ``AIN? ch[,ch...]`` (and, compounded,
+``AOUT 0,1.0;:AIN? 0,2``: one round trip). A DAQ board (NI-DAQmx, Quanser, LabJack) plugs in as
+another :class:`~hail_hw_bridge.interfaces.AnalogIO`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..errors import ConfigurationError
+from ..interfaces import (AnalogIO, DCLoad, LimitReadback, LoadLimits, Measurement,
+                          TemperatureSensor)
+from .scpi import ScpiLink, fmt, safe_call
+from .scpi_load import ScpiLoad
+
+
+def seed_current_upper_limit(supply_current_a: float) -> float:
+    """Appendix A: ``I_dc_cmd_upperlimit = 2*I_dc_supply``, then 6 A or the 60 A range."""
+    return 60.0 if 2.0 * supply_current_a > 6.0 else 6.0
+
+
+@dataclass(frozen=True)
+class AnalogTrims:
+    """Appendix A trims. ``V_prgm = I_cmd * icmd2vprgm_gain + vprgm_offset_v`` and
+    ``V_pack = V_mon * vmon2vpack_gain + vmon_offset_v``."""
+
+    icmd2vprgm_gain: float = 10.0 / 6.0 * 1.0 / 1.012
+    vprgm_offset_v: float = 0.0                     # I_prgm_trim
+    vmon2vpack_gain: float = 60.0 / 10.0 * 19.55 / 19.3742
+    vmon_offset_v: float = 0.0
+    vprgm_min_v: float = 0.0
+    vprgm_max_v: float = 10.0
+
+    @classmethod
+    def seed(cls, upper_limit_a: float = 6.0, vprgm_offset_v: float = 0.0) -> 'AnalogTrims':
+        return cls(icmd2vprgm_gain=10.0 / upper_limit_a * 1.0 / 1.012,
+                   vprgm_offset_v=vprgm_offset_v)
+
+    def vprgm(self, current_a: float) -> float:
+        v = current_a * self.icmd2vprgm_gain + self.vprgm_offset_v
+        return min(self.vprgm_max_v, max(self.vprgm_min_v, v))
+
+    def vpack(self, vmon: float) -> float:
+        return vmon * self.vmon2vpack_gain + self.vmon_offset_v
+
+
+class ScpiDaq(AnalogIO):
+    """The emulator's DAQ (any SCPI box with ``AOUT``/``AIN?``)."""
+
+    def __init__(self, link: ScpiLink, *, ao_range_v: tuple[float, float] = (-10.0, 10.0)):
+        self.link = link
+        self.ao_range_v = ao_range_v
+
+    def identify(self) -> str:
+        return self.link.query('*IDN?')
+
+    def _ao(self, channel: int, volts: float) -> str:
+        lo, hi = self.ao_range_v
+        if not (lo <= volts <= hi) or not math.isfinite(volts):
+            raise ValueError(f'AO{channel}: {volts!r} V outside {lo}..{hi} V')
+        return f'AOUT {channel},{fmt(volts, 5)}'
+
+    def write_ao(self, channel: int, volts: float) -> None:
+        self.link.write(self._ao(channel, volts))
+
+    def read_ai(self, channels: tuple[int, ...]) -> tuple[float, ...]:
+        msg = 'AIN? ' + ','.join(str(c) for c in channels)
+        return tuple(self.link.query_floats(msg, len(channels)))
+
+    def write_and_read(self, channel: int, volts: float,
+                       ai_channels: tuple[int, ...]) -> tuple[float, ...]:
+        msg = self._ao(channel, volts) + ';:AIN? ' + ','.join(str(c) for c in ai_channels)
+        return tuple(self.link.query_floats(msg, len(ai_channels)))
+
+    def drain_errors(self) -> list[tuple[int, str]]:
+        return self.link.drain_errors()
+
+    def safe_state(self, channels: tuple[int, ...] = (0,)) -> list[str]:
+        problems: list[str] = []
+        for ch in channels:
+            safe_call(problems, f'AO{ch} 0 V', self.link.write, f'AOUT {ch},{fmt(0.0, 5)}')
+        return problems
+
+    def close(self) -> None:
+        self.link.transport.close()
+
+
+class LM35(TemperatureSensor):
+    """LM35 on an analog input: 10 mV/C, plus an offset trim."""
+
+    def __init__(self, aio: AnalogIO, channel: int, *, volts_per_c: float = 0.010,
+                 offset_c: float = 0.0):
+        self.aio = aio
+        self.channel = channel
+        self.volts_per_c = volts_per_c
+        self.offset_c = offset_c
+
+    def from_volts(self, volts: float) -> float:
+        return volts / self.volts_per_c + self.offset_c
+
+    def read_c(self) -> float:
+        return self.from_volts(self.aio.read_ai((self.channel,))[0])
+
+
+class AnalogLoad(DCLoad):
+    """The analog-programmed load: SCPI for setup/safety, analog I/O for the command loop.
+
+    ``extra_ai`` are sampled with the voltage monitor in the same round trip (e.g. the LM35);
+    their latest values are in :attr:`last_extra`.
+    """
+
+    def __init__(self, scpi: ScpiLoad, aio: AnalogIO, *, ao_channel: int = 0,
+                 vmon_channel: int = 0, trims: AnalogTrims | None = None,
+                 extra_ai: tuple[int, ...] = (), name: str = 'load'):
+        self.scpi = scpi
+        self.aio = aio
+        self.ao_channel = ao_channel
+        self.vmon_channel = vmon_channel
+        self.trims = trims or AnalogTrims()
+        self.extra_ai = tuple(extra_ai)
+        self._ai = (vmon_channel,) + self.extra_ai
+        self.last_extra: tuple[float, ...] = ()
+        self.last_vprgm = 0.0
+        self.name = name
+
+    def identify(self) -> str:
+        return self.scpi.identify()
+
+    def configure(self, limits: LoadLimits) -> LimitReadback:
+        self.aio.write_ao(self.ao_channel, 0.0)
+        back = self.scpi.configure(limits)
+        try:
+            self.scpi.enable_analog()
+        except ConfigurationError:
+            raise
+        # the programming input sums with the SCPI setpoint: keep that at exactly 0
+        self.scpi.set_current(0.0)
+        setpoint = self.scpi.current_setpoint()
+        if abs(setpoint) > 1e-6:
+            raise ConfigurationError(f'{self.scpi.link.resource}: SCPI setpoint reads back '
+                                     f'{setpoint:g} A, must be 0 under analog programming')
+        return back
+
+    def set_current(self, current_a: float) -> None:
+        self.last_vprgm = self.trims.vprgm(current_a)
+        self.aio.write_ao(self.ao_channel, self.last_vprgm)
+
+    def set_input(self, on: bool) -> None:
+        self.scpi.set_input(on)
+
+    def input_state(self) -> bool:
+        return self.scpi.input_state()
+
+    def _split(self, values: tuple[float, ...]) -> Measurement:
+        self.last_extra = values[1:]
+        return Measurement(self.trims.vpack(values[0]))
+
+    def measure(self) -> Measurement:
+        return self._split(self.aio.read_ai(self._ai))
+
+    def set_and_measure(self, current_a: float) -> Measurement:
+        self.last_vprgm = self.trims.vprgm(current_a)
+        return self._split(self.aio.write_and_read(self.ao_channel, self.last_vprgm, self._ai))
+
+    def drain_errors(self) -> list[tuple[int, str]]:
+        return self.scpi.drain_errors()
+
+    def safe_state(self) -> list[str]:
+        problems: list[str] = []
+        safe_call(problems, f'AO{self.ao_channel} 0 V', self.aio.write_ao, self.ao_channel, 0.0)
+        problems.extend(self.scpi.safe_state())
+        return problems
+
+    def close(self) -> None:
+        self.scpi.close()
+        self.aio.close()

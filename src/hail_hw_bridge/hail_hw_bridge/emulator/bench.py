@@ -1,0 +1,337 @@
+"""The emulated bench: a test pack on a DC load and a DC supply, a DAQ, an LM35, a logger.
+
+Physics and instrument imperfections only; the protocols are in :mod:`.frontends`. Everything the
+emulator's replies depend on lives in this object (pack state array, instrument settings, faults,
+emulator time, logger buffer and the noise generator's state), so :meth:`Bench.get_state` /
+:meth:`Bench.set_state` make lockstep runs reproducible.
+
+Pack current (discharge positive) = load current - supply current: the supply in parallel with
+the pack lets the bench charge the pack down to -I_supply with the load at 0 (the seed's Kenwood
+supply at 3 A and the 2 x I_supply load command limit).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from hail_sim.battery import X_TEMP, PackModel
+
+# seed bounds (docs/instruments.md): command error up to +/-4.5 %, readback +/-0.25 % +/-40 mV
+SEED_CMD_GAIN_MAX = 0.045
+SEED_READBACK_GAIN_MAX = 0.0025
+SEED_READBACK_OFFSET_MAX_V = 0.040
+
+
+@dataclass
+class Imperfections:
+    cmd_gain: float = 0.0            # actual = set * (1 + cmd_gain) + cmd_offset_a
+    cmd_offset_a: float = 0.0
+    quantum_a: float = 0.0           # 0.02: the load settles on 20 mA steps
+    v_gain: float = 0.0              # readback V = V * (1 + v_gain) + v_offset_v
+    v_offset_v: float = 0.0
+    i_gain: float = 0.0
+    i_offset_a: float = 0.0
+    readback_noise_v: float = 0.0    # gaussian sigma on SCPI voltage readback
+    adc_noise_v: float = 0.0         # gaussian sigma at the DAQ input (volts at the ADC)
+    spike_prob: float = 0.0          # per ADC sample
+    spike_v: float = 0.0             # spike amplitude at the ADC (uniform +/-)
+    analog_prog_gain: float = 1.0    # load programming input: I = V/10 * range * gain
+    vmon_gain: float = 1.0           # monitor: V_mon = V/6 * gain  (60 V full scale at 10 V)
+
+    @classmethod
+    def ideal(cls) -> 'Imperfections':
+        return cls()
+
+    @classmethod
+    def seed(cls, rng: np.random.Generator) -> 'Imperfections':
+        """Draw within the seed's measured bounds; analog trims as appendix A implies."""
+        u = lambda b: float(rng.uniform(-b, b))  # noqa: E731
+        return cls(cmd_gain=u(SEED_CMD_GAIN_MAX), cmd_offset_a=u(0.01), quantum_a=0.02,
+                   v_gain=u(SEED_READBACK_GAIN_MAX), v_offset_v=u(SEED_READBACK_OFFSET_MAX_V),
+                   i_gain=u(0.002), i_offset_a=u(0.005), readback_noise_v=0.002,
+                   adc_noise_v=0.002, spike_prob=0.01, spike_v=0.5,
+                   analog_prog_gain=1.012, vmon_gain=19.3742 / 19.55)
+
+
+@dataclass
+class LoadState:
+    remote: bool = False
+    mode: str = 'CURR'
+    setpoint_a: float = 0.0
+    range_a: float = 60.0
+    input_on: bool = False
+    prot_current_a: float = 66.0
+    prot_enabled: bool = False
+    von_v: float = 0.0
+    vlim_v: float = 1000.0
+    max_power_w: float = 300.0
+    ext_enabled: bool = False
+    ext_always: bool = False         # 6060B: the rear programming input always sums
+    tripped: str = ''                # '' or the latched protection
+    chroma_mode: str = 'CCH'
+
+
+@dataclass
+class SupplyState:
+    voltage_v: float = 0.0
+    current_a: float = 0.0
+    ovp_v: float = 60.0
+    output_on: bool = False
+    tripped: str = ''
+
+
+@dataclass
+class Faults:
+    stuck: bool = False
+    otemp_c: float | None = None     # last forced pack temperature (informational)
+    ovolt_v: float = 0.0             # added to the pack terminal voltage (charger fault)
+
+
+@dataclass
+class LogSample:
+    t_s: float
+    voltage_v: float
+    current_a: float
+    temperature_c: float
+
+
+@dataclass
+class BenchConfig:
+    cell: str = 'chen2006'
+    n_series: int = 5
+    m_parallel: int = 1
+    soc: float = 0.85
+    temperature_c: float = 25.0
+    ambient_c: float = 25.0
+    seed: int = 1
+    imperfections: str = 'ideal'     # 'ideal' | 'seed'
+    load_range_max_a: float = 60.0
+    logger_period_s: float = 2.0
+    lockstep: bool = False
+    daq_channels: int = 4
+    min_step_s: float = 1e-4
+
+
+AI_VMON, AI_IMON, AI_LM35, AI_SPARE = 0, 1, 2, 3
+AO_PROG = 0
+
+
+class Bench:
+    def __init__(self, cfg: BenchConfig | None = None, *, clock=time.monotonic):
+
+        self.cfg = cfg or BenchConfig()
+        self.clock = clock
+        self.rng = np.random.default_rng(self.cfg.seed)
+        self.pack = PackModel(self.cfg.cell, self.cfg.n_series, self.cfg.m_parallel,
+                              soc=self.cfg.soc, temperature_c=self.cfg.temperature_c,
+                              ambient_c=self.cfg.ambient_c)
+        self.imp = (Imperfections.seed(self.rng) if self.cfg.imperfections == 'seed'
+                    else Imperfections.ideal())
+        self.load = LoadState()
+        self.supply = SupplyState()
+        self.faults = Faults()
+        self.ao = [0.0] * self.cfg.daq_channels
+        self.lockstep = self.cfg.lockstep
+        self.t_s = 0.0
+        self._epoch = self.clock()
+        self.next_log_s = self.cfg.logger_period_s
+        self.log: deque[LogSample] = deque(maxlen=10000)
+        self.log_count = 0
+        self.stuck_values: dict[str, object] = {}
+        self.events: deque[str] = deque(maxlen=100)
+        self._i_pack = 0.0
+        self._recompute()
+
+    # -------------------------------------------------------------------------------- time
+    def now(self) -> float:
+        """Emulator time; in realtime mode first advance to the wall clock, in steps of at
+        least ``min_step_s`` (100 us: the pack's time constants are >= ms, and this keeps a
+        compound message from re-stepping the model for every unit)."""
+        if not self.lockstep:
+            t = self.clock() - self._epoch
+            if t - self.t_s >= self.cfg.min_step_s:
+                self.advance_to(t)
+        return self.t_s
+
+    def set_lockstep(self, on: bool) -> None:
+        self.now()
+        self.lockstep = on
+        if not on:  # realtime from here on: wall clock continues from the present time
+            self._epoch = self.clock() - self.t_s
+
+    def advance_to(self, t_s: float) -> None:
+        """Advance the pack to ``t_s`` holding the present currents (and log on the way)."""
+        if not math.isfinite(t_s):
+            raise ValueError('time must be finite')
+        while t_s > self.t_s:
+            step_end = min(t_s, self.next_log_s)
+            dt = step_end - self.t_s
+            if dt > 0:
+                self.pack.advance(self._i_pack, dt)
+                self.t_s = step_end
+            if self.t_s >= self.next_log_s:
+                self._log_sample()
+                self.next_log_s += self.cfg.logger_period_s
+            self._recompute()
+
+    def force_temperature(self, t_c: float) -> None:
+        """Over-temperature fault: the pack is suddenly at ``t_c`` (it then cools naturally)."""
+        self.now()
+        x = self.pack.get_state()
+        x[X_TEMP] = t_c
+        self.pack.set_state(x)
+        self.faults.otemp_c = t_c
+        self._recompute()
+
+    # -------------------------------------------------------------------------------- physics
+    def load_current_target(self) -> float:
+        ld = self.load
+        if not ld.input_on or ld.tripped or ld.mode != 'CURR':
+            return 0.0
+        sp = ld.setpoint_a
+        if ld.ext_enabled or ld.ext_always:
+            sp += self.ao[AO_PROG] / 10.0 * ld.range_a * self.imp.analog_prog_gain
+        sp = min(max(sp, 0.0), ld.range_a)
+        if self.imp.quantum_a > 0:
+            sp = round(sp / self.imp.quantum_a) * self.imp.quantum_a
+        return max(0.0, sp * (1.0 + self.imp.cmd_gain) + self.imp.cmd_offset_a)
+
+    def supply_current(self, v_pack: float) -> float:
+        s = self.supply
+        if not s.output_on or s.tripped:
+            return 0.0
+        # CC while the pack is below the set voltage, a 50 mOhm CV droop above it
+        return float(min(s.current_a, max(0.0, (s.voltage_v - v_pack) / 0.05)))
+
+    def _recompute(self) -> None:
+        """Currents and protections at the present state (CC load: no algebraic loop)."""
+        i_load = self.load_current_target()
+        v_oc = self.pack.open_circuit_voltage() + self.faults.ovolt_v
+        i_sup = self.supply_current(v_oc)
+        i_pack = i_load - i_sup
+        v = self.pack.terminal_voltage(i_pack) + self.faults.ovolt_v
+        if i_load > 0 and v < self.load.von_v:          # below Von the load does not sink
+            i_load = 0.0
+            i_pack = -i_sup
+            v = self.pack.terminal_voltage(i_pack) + self.faults.ovolt_v
+        self.i_load, self.i_supply, self._i_pack, self.v_term = i_load, i_sup, i_pack, v
+        ld = self.load
+        if ld.input_on and not ld.tripped:
+            if v > ld.vlim_v:
+                self._trip_load('over voltage')
+            elif ld.prot_enabled and i_load > ld.prot_current_a:
+                self._trip_load('over current')
+            elif i_load * v > ld.max_power_w:
+                self._trip_load('over power')
+        s = self.supply
+        if s.output_on and not s.tripped and v > s.ovp_v:
+            s.tripped = 'over voltage'
+            s.output_on = False
+            self.events.append(f'{self.t_s:.6f} supply OVP tripped at {v:.3f} V')
+            self._recompute()
+
+    def _trip_load(self, why: str) -> None:
+        self.load.tripped = why
+        self.load.input_on = False
+        self.events.append(f'{self.t_s:.6f} load protection: {why}, input off')
+        self._recompute()
+
+    def changed(self) -> None:
+        """Call after any setting change (after :meth:`now`)."""
+        self._recompute()
+
+    # -------------------------------------------------------------------------------- readings
+    def _stuck(self, key: str, value):
+        if self.faults.stuck:
+            return self.stuck_values.setdefault(key, value)
+        return value
+
+    def _noise(self, sigma: float) -> float:
+        return float(self.rng.normal(0.0, sigma)) if sigma > 0 else 0.0
+
+    def load_readback(self) -> tuple[float, float]:
+        self.now()
+        imp = self.imp
+        v = self.v_term * (1.0 + imp.v_gain) + imp.v_offset_v + self._noise(imp.readback_noise_v)
+        i = self.i_load * (1.0 + imp.i_gain) + (imp.i_offset_a if self.i_load > 0 else 0.0)
+        return self._stuck('load', (v, i))
+
+    def supply_readback(self) -> tuple[float, float]:
+        self.now()
+        return self._stuck('supply', (self.v_term, self.i_supply))
+
+    def _adc(self, volts: float) -> float:
+        imp = self.imp
+        v = volts + self._noise(imp.adc_noise_v)
+        if imp.spike_prob > 0 and self.rng.random() < imp.spike_prob:
+            v += float(self.rng.uniform(-imp.spike_v, imp.spike_v))
+        return min(10.5, max(-10.5, v))
+
+    def ai(self, channel: int) -> float:
+        if channel == AI_VMON:
+            v = self.v_term / 6.0 * self.imp.vmon_gain
+        elif channel == AI_IMON:
+            v = self.i_load / self.load.range_a * 10.0
+        elif channel == AI_LM35:
+            v = self.pack.temperature_c * 0.010
+        elif 0 <= channel < self.cfg.daq_channels:
+            v = 0.0
+        else:
+            raise IndexError(channel)
+        return self._adc(v)
+
+    def read_ai(self, channels: list[int]) -> list[float]:
+        self.now()
+        return list(self._stuck('ai' + ','.join(map(str, channels)),
+                                tuple(self.ai(c) for c in channels)))
+
+    def _log_sample(self) -> None:
+        # the logger's own sensor: small, independent error
+        s = LogSample(self.t_s, self.v_term + self._noise(0.001), self._i_pack,
+                      self.pack.temperature_c)
+        self.log.append(s)
+        self.log_count += 1
+
+    # -------------------------------------------------------------------------------- state
+    def get_state(self) -> dict:
+        self.now()
+        return {
+            'version': 1,
+            't_s': self.t_s, 'next_log_s': self.next_log_s, 'log_count': self.log_count,
+            'lockstep': self.lockstep,
+            'pack': [float(x) for x in self.pack.get_state()],
+            'rng': self.rng.bit_generator.state,
+            'imp': asdict(self.imp), 'load': asdict(self.load), 'supply': asdict(self.supply),
+            'faults': asdict(self.faults), 'ao': list(self.ao),
+            'log': [asdict(s) for s in self.log],
+            'stuck_values': {k: list(v) for k, v in self.stuck_values.items()},
+        }
+
+    def set_state(self, st: dict) -> None:
+        if st.get('version') != 1:
+            raise ValueError(f'unknown emulator state version {st.get("version")!r}')
+        self.t_s = float(st['t_s'])
+        self.next_log_s = float(st['next_log_s'])
+        self.log_count = int(st['log_count'])
+        self.lockstep = bool(st['lockstep'])
+        self._epoch = self.clock() - self.t_s
+        self.pack.set_state(np.asarray(st['pack'], dtype=np.float64))
+        self.rng.bit_generator.state = st['rng']
+        self.imp = Imperfections(**st['imp'])
+        self.load = LoadState(**st['load'])
+        self.supply = SupplyState(**st['supply'])
+        self.faults = Faults(**st['faults'])
+        self.ao = [float(v) for v in st['ao']]
+        self.log = deque((LogSample(**s) for s in st['log']), maxlen=10000)
+        self.stuck_values = {k: tuple(v) for k, v in st['stuck_values'].items()}
+        self._recompute()
+
+
+def describe_state(b: Bench) -> dict:
+    return {'t_s': b.t_s, 'soc': b.pack.soc, 'temperature_c': b.pack.temperature_c,
+            'v_term': b.v_term, 'i_pack': b._i_pack, 'i_load': b.i_load, 'i_supply': b.i_supply}
+
