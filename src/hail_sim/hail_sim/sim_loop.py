@@ -1,0 +1,233 @@
+"""The sim side of the HAIL loop, without ROS: one plant, one exchange per I/O period.
+
+Pure mode: `advance(n)` runs n periods on the plant's own pack model.
+
+HAIL modes (the bridge closes the loop with a real or emulated pack):
+
+    demand = loop.start()                   # period 0 runs on the twin's voltage
+    while demand is not None:
+        publish(demand); feedback = wait for the reply with demand.stamp_ns
+        demand = loop.on_feedback(feedback) # period j+1 runs on the voltage measured for period j
+
+Period j covers sim time [j T, (j+1) T); its demand carries stamp j T (exact integer ns) and the
+pack current the plant drew during it. The bridge applies that current and replies with the pack
+voltage it measured, stamped the same; the plant uses that voltage for period j+1 (one period of
+transport delay, as on the seed's bench). The plant's own pack keeps running alongside on the same
+current: the twin. Energies: `hail_j` integrates bridge voltage x demanded current (what the
+plant saw), `twin_j` the twin's voltage x the same current.
+
+All loop state (period index, last feedback voltage, pending stamp, distance, energies) lives in
+one float64 and one int64 array next to the plant's, so a snapshot is complete.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hail_msgs_py import records as r
+
+from . import uuv_kernel as K
+from .plant import Plant, SimulationError
+
+# loop state arrays
+L_V_FB = 0  # last feedback voltage (V), NaN before the first reply
+L_DIST = 1  # vehicle distance (m)
+L_E_HAIL = 2  # J
+L_E_TWIN = 3  # J
+L_LAST = 4  # 4..4+N_OUT: the last period's output row (telemetry after a restore)
+LI_PENDING = 0  # stamp (ns) of the demand awaiting its reply, -1 if none
+LI_DUPLICATES = 1
+LI_FINISHED = 2  # 0 running, else a FINISH_* code
+LI_STARTED = 3
+
+FINISH_DURATION, FINISH_SOC, FINISH_STOPPED, FINISH_BRIDGE, FINISH_ERROR = 1, 2, 3, 4, 5
+FINISH_TEXT = {
+    FINISH_DURATION: 'mission duration reached',
+    FINISH_SOC: 'SOC stop reached',
+    FINISH_STOPPED: 'stopped on request',
+    FINISH_BRIDGE: 'bridge reported a trip',
+    FINISH_ERROR: 'simulation error',
+}
+
+
+class LoopProtocolError(RuntimeError):
+    """A reply that cannot belong to this loop (a future stamp, a bad voltage)."""
+
+
+def exact_ns(seconds: float, what: str) -> int:
+    ns = round(seconds * 1e9)
+    if ns <= 0 or abs(ns - seconds * 1e9) > 1e-3:
+        raise ValueError(f'{what} = {seconds!r} s is not a whole number of nanoseconds')
+    return int(ns)
+
+
+class SimLoop:
+    def __init__(self, plant: Plant, hail: bool, duration_s: float | None = None):
+        self.plant = plant
+        self.hail = hail
+        self.h_ns = exact_ns(plant.h, 'plant step')
+        self.period_ns = self.h_ns * plant.n_sub
+        rt = plant.rt
+        duration = rt.mission.duration if duration_s is None else min(duration_s, rt.mission.duration)
+        self.n_periods = int(round(duration / plant.io_period))
+        self.L = np.zeros(L_LAST + K.N_OUT)
+        self.L[L_V_FB] = math.nan
+        self.LI = np.zeros(4, dtype=np.int64)
+        self.LI[LI_PENDING] = -1
+        self.error = ''
+        self.bridge_reason = ''
+        self._pp = float(plant.P[K.P_PP])
+        self._drag = float(plant.P[K.P_HRCDA])
+
+    # -- state ----------------------------------------------------------------------------------
+    @property
+    def period(self) -> int:
+        """Index of the next period to run (= periods completed)."""
+        return int(self.plant.step_index // self.plant.n_sub)
+
+    @property
+    def stamp_ns(self) -> int:
+        """Sim time at the start of the next period."""
+        return self.period * self.period_ns
+
+    @property
+    def finished(self) -> int:
+        return int(self.LI[LI_FINISHED])
+
+    @property
+    def finish_text(self) -> str:
+        base = FINISH_TEXT.get(self.finished, 'running')
+        detail = self.error or self.bridge_reason
+        return f'{base}: {detail}' if detail else base
+
+    def last_row(self) -> dict[str, float]:
+        return {c: float(self.L[L_LAST + i]) for i, c in enumerate(K.OUT_COLUMNS)}
+
+    def energies(self) -> dict[str, float]:
+        e = self.plant.energies()
+        e.update(hail_j=float(self.L[L_E_HAIL]), twin_j=float(self.L[L_E_TWIN]))
+        return e
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        s = self.plant.snapshot()
+        return {'plant_X': s.X, 'plant_XI': s.XI, 'loop_L': self.L.copy(), 'loop_LI': self.LI.copy()}
+
+    def restore_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        from .plant import Snapshot
+
+        self.plant.restore(Snapshot(arrays['plant_X'], arrays['plant_XI'], self.plant.fidelity))
+        self.L[:] = arrays['loop_L']
+        self.LI[:] = arrays['loop_LI']
+
+    def request_stop(self) -> None:
+        if not self.finished:
+            self.LI[LI_FINISHED] = FINISH_STOPPED
+
+    # -- stepping -------------------------------------------------------------------------------
+    def _run(self, n: int, v_ext) -> np.ndarray | None:
+        n = min(n, self.n_periods - self.period)
+        if n <= 0:
+            self.LI[LI_FINISHED] = FINISH_DURATION
+            return None
+        try:
+            out = self.plant.advance_io_period(n, external_pack_voltage=v_ext)
+        except SimulationError as e:
+            self.error = str(e)
+            self.LI[LI_FINISHED] = FINISH_ERROR
+            return None
+        data = out.data
+        T = self.period_ns * 1e-9
+        i_bat = data[:, K.COL['i_bat']]
+        self.L[L_E_HAIL] += float(np.sum(data[:, K.COL['v_bat']] * i_bat)) * T
+        self.L[L_E_TWIN] += float(np.sum(data[:, K.COL['v_pack_model']] * i_bat)) * T
+        self.L[L_DIST] += float(np.sum(data[:, K.COL['speed']])) * T
+        self.L[L_LAST:] = data[-1]
+        if self.plant.status == K.ST_SOC_STOP:
+            self.LI[LI_FINISHED] = FINISH_SOC
+        elif self.period >= self.n_periods:
+            self.LI[LI_FINISHED] = FINISH_DURATION
+        return data
+
+    def advance(self, n: int) -> np.ndarray | None:
+        """Pure mode: n periods on the plant's own pack (fewer at the end); None when finished."""
+        if self.hail:
+            raise RuntimeError('advance() is for pure mode; HAIL modes step on feedback')
+        if self.finished:
+            return None
+        return self._run(n, None)
+
+    def _demand(self) -> r.PackCurrentDemand | None:
+        if self.finished:
+            self.LI[LI_PENDING] = -1
+            return None
+        row = self.L[L_LAST:]
+        stamp = (self.period - 1) * self.period_ns
+        self.LI[LI_PENDING] = stamp
+        return r.PackCurrentDemand(stamp, float(row[K.COL['i_bat']]), float(row[K.COL['v_pack_model']]))
+
+    def start(self) -> r.PackCurrentDemand | None:
+        """HAIL: runs period 0 on the twin's voltage and returns its demand. After a restore it
+        returns the demand that was pending when the snapshot was taken."""
+        if not self.hail:
+            raise RuntimeError('start() is for HAIL modes')
+        if self.LI[LI_STARTED]:
+            return self._demand() if self.LI[LI_PENDING] >= 0 else None
+        self.LI[LI_STARTED] = 1
+        if self._run(1, None) is None and self.finished != FINISH_DURATION:
+            return None
+        return self._demand()
+
+    def pending_demand(self) -> r.PackCurrentDemand | None:
+        return self._demand() if self.LI[LI_PENDING] >= 0 and not self.finished else None
+
+    def on_feedback(self, fb: r.PackFeedback) -> r.PackCurrentDemand | None:
+        """Consumes the reply to the pending demand; returns the next demand (None: finished).
+
+        A reply for an older stamp (a duplicate) is counted and ignored: returns the pending demand
+        again only if asked via pending_demand(); here it returns None without stepping.
+        """
+        pending = int(self.LI[LI_PENDING])
+        if pending < 0:
+            raise LoopProtocolError(f'reply for {fb.stamp_ns} ns but no demand is pending')
+        if fb.stamp_ns < pending:
+            self.LI[LI_DUPLICATES] += 1
+            return None
+        if fb.stamp_ns > pending:
+            raise LoopProtocolError(f'reply for {fb.stamp_ns} ns, ahead of the pending demand {pending} ns')
+        if fb.health != r.PackHealth.GOOD or not fb.load_on:
+            self.bridge_reason = f'{fb.health.name}, load {"on" if fb.load_on else "off"}'
+            self.LI[LI_FINISHED] = FINISH_BRIDGE
+            self.LI[LI_PENDING] = -1
+            return None
+        if not (math.isfinite(fb.voltage_v) and fb.voltage_v > 0):
+            raise LoopProtocolError(f'reply for {fb.stamp_ns} ns carries pack voltage {fb.voltage_v}')
+        self.L[L_V_FB] = fb.voltage_v
+        if self.finished or self._run(1, fb.voltage_v) is None:
+            self.LI[LI_PENDING] = -1
+            if not self.finished:
+                self.LI[LI_FINISHED] = FINISH_DURATION
+            return None
+        return self._demand()
+
+    # -- telemetry ------------------------------------------------------------------------------
+    def telemetry(self) -> tuple[r.PackState, r.PackState, r.DriveState]:
+        """Records for the sim pack (what the plant ran on), the twin and the drive, now."""
+        row = self.last_row()
+        stamp = self.stamp_ns
+        plant = self.plant
+        capacity = float(plant.rt.cell.capacity_c) * plant.rt.vehicle.pack.m_parallel
+        soc = plant.soc
+        temp = row['temp_c']
+        v_sim = row['v_bat'] if self.hail and math.isfinite(self.L[L_V_FB]) else row['v_pack_model']
+        sim = r.PackState(stamp, 'sim', v_sim, row['i_bat'], soc, soc * capacity, capacity, temp)
+        twin = r.PackState(
+            stamp, 'twin', row['v_pack_model'], row['i_bat'], soc, soc * capacity, capacity, temp
+        )
+        theta_m = (float(plant.X[K.X_TH]) / self._pp) % (2 * math.pi)
+        v = row['speed']
+        drive = r.DriveState(
+            stamp, theta_m, row['omega_m'], row['torque'], float(self.L[L_DIST]), v, self._drag * v * abs(v)
+        )
+        return sim, twin, drive

@@ -1,0 +1,171 @@
+"""The sim side of the HAIL loop (no ROS): pure and HAIL stepping, replies, restore, long runs."""
+
+import math
+from importlib import resources
+
+import numpy as np
+import pytest
+import yaml
+
+from hail_msgs_py import records as r
+from hail_sim.config import load_trial, trial_from_dict
+from hail_sim.plant import Plant
+from hail_sim.sim_loop import (FINISH_BRIDGE, FINISH_DURATION, LoopProtocolError, SimLoop)
+from hail_sim.snapshot import SnapshotStore, SnapshotError, config_hash, load_snapshot
+
+DEMO = 'uuv_lwv_3kt_demo'
+
+
+def _loop(hail, duration=60.0, fidelity='averaged', rt=None):
+    rt = rt or load_trial(DEMO)
+    return SimLoop(Plant(rt, fidelity), hail=hail, duration_s=duration)
+
+
+def _ideal_bridge(d: r.PackCurrentDemand) -> r.PackFeedback:
+    """A perfect bench: the test pack is the twin itself."""
+    return r.PackFeedback(d.stamp_ns, d.twin_voltage_v, d.current_a, 25.0)
+
+
+def _run_hail(loop, bridge=_ideal_bridge, limit=None):
+    d = loop.start()
+    n = 0
+    while d is not None and (limit is None or n < limit):
+        d = loop.on_feedback(bridge(d))
+        n += 1
+    return d
+
+
+def test_stamps_are_exact_period_starts():
+    loop = _loop(hail=True, duration=1.0)
+    assert loop.period_ns == 10_000_000  # averaged I/O period of the demo trial: 10 ms
+    d0 = loop.start()
+    assert d0.stamp_ns == 0 and d0.current_a > 0 and 20 < d0.twin_voltage_v < 30
+    d1 = loop.on_feedback(_ideal_bridge(d0))
+    assert d1.stamp_ns == loop.period_ns
+    assert loop.L[0] == pytest.approx(d0.twin_voltage_v)
+
+
+def test_ideal_bench_matches_pure_simulation_energy():
+    pure = _loop(hail=False)
+    while pure.advance(500) is not None:
+        pass
+    hail = _loop(hail=True)
+    assert _run_hail(hail) is None and hail.finished == FINISH_DURATION
+    assert hail.period == pure.period == 6000
+    e_pure = pure.energies()['battery_j']
+    e_hail = hail.energies()['hail_j']
+    # one period of voltage delay against the twin: far below the 0.1 % HAIL-vs-Sim target
+    assert e_hail == pytest.approx(e_pure, rel=1e-4)
+    assert hail.energies()['twin_j'] == pytest.approx(e_hail, rel=1e-4)
+    assert e_pure / 60.0 == pytest.approx(100, rel=0.15)  # about 100 W at 3 kt (seed: 98 W)
+
+
+def test_lower_bench_voltage_draws_more_current():
+    # the loop really uses the reply: a pack 5 % low delivers the same power at more current
+    low = _loop(hail=True, duration=10.0)
+    _run_hail(low, lambda d: r.PackFeedback(d.stamp_ns, 0.95 * d.twin_voltage_v, d.current_a, 25.0))
+    ideal = _loop(hail=True, duration=10.0)
+    _run_hail(ideal)
+    assert low.energies()['charge_c'] / ideal.energies()['charge_c'] == pytest.approx(1 / 0.95, rel=0.01)
+
+
+def test_replies_are_matched_by_stamp():
+    loop = _loop(hail=True, duration=1.0)
+    d0 = loop.start()
+    d1 = loop.on_feedback(_ideal_bridge(d0))
+    assert loop.on_feedback(_ideal_bridge(d0)) is None  # a duplicate of an answered stamp
+    assert loop.LI[1] == 1 and loop.pending_demand() == d1
+    with pytest.raises(LoopProtocolError, match='ahead of the pending demand'):
+        loop.on_feedback(r.PackFeedback(d1.stamp_ns + loop.period_ns, 27.0, 1.0, 25.0))
+    with pytest.raises(LoopProtocolError, match='pack voltage nan'):
+        loop.on_feedback(r.PackFeedback(d1.stamp_ns, math.nan, 1.0, 25.0))
+
+
+def test_bridge_trip_finishes_the_loop():
+    loop = _loop(hail=True, duration=1.0)
+    d = loop.start()
+    assert loop.on_feedback(r.PackFeedback(d.stamp_ns, 27.0, 0.0, 46.0, r.PackHealth.OVERHEAT, False)) is None
+    assert loop.finished == FINISH_BRIDGE and 'OVERHEAT' in loop.finish_text
+
+
+@pytest.mark.parametrize('fidelity', ['averaged', 'switching'])
+def test_restart_from_snapshot_is_bit_identical(tmp_path, fidelity):
+    rt = load_trial(DEMO)
+    duration = 20.0 if fidelity == 'averaged' else 2.0
+    ref = _loop(True, duration, fidelity, rt)
+    _run_hail(ref)
+    first = _loop(True, duration, fidelity, rt)
+    half = first.n_periods // 2
+    _run_hail(first, limit=half)
+    store = SnapshotStore(tmp_path, keep=2)
+    h = config_hash(rt.trial, rt.vehicle, rt.mission)
+    path = store.save(first.state_arrays(), step_index=first.plant.step_index,
+                      sim_time_s=first.plant.t, config_hash=h)
+    del first  # the "crash"
+    arrays, meta = load_snapshot(path, expect_config_hash=h)
+    assert meta['step_index'] > 0
+    resumed = _loop(True, duration, fidelity, rt)
+    resumed.restore_arrays(arrays)
+    d = resumed.start()  # the demand that was pending at the snapshot
+    while d is not None:
+        d = resumed.on_feedback(_ideal_bridge(d))
+    assert np.array_equal(resumed.plant.X, ref.plant.X)
+    assert np.array_equal(resumed.plant.XI, ref.plant.XI)
+    assert np.array_equal(resumed.L, ref.L)
+    with pytest.raises(SnapshotError, match='another configuration'):
+        load_snapshot(path, expect_config_hash='0' * 64)
+
+
+def test_snapshot_store_keeps_the_last_k_and_writes_atomically(tmp_path):
+    store = SnapshotStore(tmp_path, keep=3)
+    for k in range(6):
+        store.save({'x': np.arange(k + 1.0)}, step_index=k * 1000, sim_time_s=k, config_hash='h')
+    names = [p.name for p in store.paths()]
+    assert names == [f'snapshot_{k * 1000:020d}.npz' for k in (3, 4, 5)]
+    assert not list(tmp_path.glob('.*.tmp'))
+    arrays, meta = load_snapshot(store.latest())
+    assert np.array_equal(arrays['x'], np.arange(6.0)) and meta['reason'] == 'periodic'
+    (tmp_path / 'snapshot_x.npz').write_bytes(b'garbage')
+    with pytest.raises(SnapshotError, match='not a readable snapshot'):
+        load_snapshot(tmp_path / 'snapshot_x.npz')
+
+
+def test_step_index_past_2_to_32_shows_no_anomaly(tmp_path):
+    """Resume a cruise at a step index just below 2**32 (13.1 h at 11 us) and run across it."""
+    config = resources.files('hail_sim') / 'config'
+    mission = yaml.safe_load((config / 'missions' / 'uuv_3kt_12h.yaml').read_text())
+    mission.update(name='long', duration='14 h')
+    (tmp_path / 'long.yaml').write_text(yaml.safe_dump(mission))
+    trial = yaml.safe_load((config / 'trials' / f'{DEMO}.yaml').read_text())
+    trial.update(mission=str(tmp_path / 'long.yaml'))
+    trial['sim'].update(fidelity='switching')
+    rt = trial_from_dict(trial, base_dir=tmp_path)
+    a = SimLoop(Plant(rt, 'switching'), hail=True)
+    _run_hail(a, limit=2000)  # reach cruise
+    arrays = a.state_arrays()
+    n_sub = a.plant.n_sub
+    periods_to_wrap = 20
+    jump_period = (2**32 // n_sub) - periods_to_wrap
+    shifted = {k: v.copy() for k, v in arrays.items()}
+    shifted['plant_XI'][0] = jump_period * n_sub  # step index k
+    shifted['plant_XI'][5] = jump_period  # period counter
+    shifted['loop_LI'][0] = (jump_period - 1) * a.period_ns
+    b = SimLoop(Plant(rt, 'switching'), hail=True)
+    b.restore_arrays(shifted)
+    d = b.start()
+    stamps, currents = [], []
+    for _ in range(2 * periods_to_wrap):
+        d = b.on_feedback(_ideal_bridge(d))
+        stamps.append(d.stamp_ns)
+        currents.append(d.current_a)
+    assert b.plant.step_index > 2**32
+    assert np.all(np.diff(stamps) == b.period_ns)
+    assert stamps[-1] == (b.plant.step_index // n_sub - 1) * n_sub * b.h_ns
+    # nothing in this mission depends on absolute time (constant speed, no payload schedule), so
+    # the run across 2**32 must reproduce the same periods run at the low index
+    ref = []
+    d = a.pending_demand()
+    for _ in range(2 * periods_to_wrap):
+        d = a.on_feedback(_ideal_bridge(d))
+        ref.append(d.current_a)
+    assert np.allclose(currents, ref, rtol=1e-9, atol=0)
