@@ -90,6 +90,7 @@ def test_runaway_current_stops_with_last_good_state(tmp_path, capsys):
     assert 0.0 < st['X'][K.X_IBAT] <= 2.0
     ts = np.load(out / 'timeseries.npz')
     assert len(ts['t']) >= 1 and np.all(ts['i_bat'] <= 2.0)
+    assert ts['t'][-1] == pytest.approx(st['XI'][K.XI_K] * 11e-6)  # the series ends at the last good state
 
 
 def test_module_entry_point_validate():
@@ -109,3 +110,13 @@ def test_module_entry_point_validate():
     )
     assert r.returncode == 2
     assert 'no_such_trial' in r.stderr
+
+
+def test_external_battery_source_is_not_a_pure_simulation(tmp_path, capsys):
+    tri = yaml.safe_load((builtin_config_dir('trials') / 'uuv_mp_5kt.yaml').read_text())
+    tri['sim']['battery_source'] = 'external'
+    (tmp_path / 'trial.yaml').write_text(yaml.safe_dump(tri))
+    rc = cli.main(['run', str(tmp_path / 'trial.yaml'), '--out', str(tmp_path / 'o'), '--no-progress'])
+    assert rc == 2
+    assert 'sim.battery_source' in capsys.readouterr().err
+    assert not (tmp_path / 'o').exists()

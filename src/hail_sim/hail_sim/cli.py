@@ -41,6 +41,13 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, FileNotFoundError) as e:
         print(f'hail-sim: {e}', file=sys.stderr)
         return 2
+    if args.cmd == 'run' and rt.trial.sim.battery_source == 'external':
+        print(
+            'hail-sim: sim.battery_source is external: a pure simulation has no external pack; '
+            'run it through the sim node and the hardware bridge',
+            file=sys.stderr,
+        )
+        return 2
     if args.cmd == 'validate':
         print(f'{rt.source}: ok ({rt.vehicle.name}, {rt.mission.name}, {rt.fidelity})')
         return 0

@@ -40,15 +40,6 @@ from .battery import X_SOC, X_TEMP
 from .config import LOAD_NAMES, ResolvedTrial
 
 
-class SimulationError(RuntimeError):
-    """The plant stopped on a numerical failure; the state is the last good one."""
-
-    def __init__(self, message: str, status: int, t: float):
-        super().__init__(message)
-        self.status = status
-        self.t = t
-
-
 class PeriodOutputs:
     """Rows of per-period outputs; ``out['soc']`` gives a column (a view)."""
 
@@ -65,6 +56,16 @@ class PeriodOutputs:
 
     def last(self) -> dict[str, float]:
         return {n: float(self.data[-1, i]) for i, n in enumerate(K.OUT_COLUMNS)}
+
+
+class SimulationError(RuntimeError):
+    """The plant stopped on a numerical failure; the state is the last good one."""
+
+    def __init__(self, message: str, status: int, t: float, outputs: PeriodOutputs | None = None):
+        super().__init__(message)
+        self.status = status
+        self.t = t
+        self.outputs = outputs  # the periods completed in the failing call
 
 
 @dataclass
@@ -255,5 +256,6 @@ class Plant:
                 'the plant holds the last good state',
                 st,
                 self.t,
+                PeriodOutputs(self._buf[:done]),
             )
         return PeriodOutputs(self._buf[:done])

@@ -37,8 +37,12 @@ class _Timespec(ctypes.Structure):
 def _load_libc():
     try:
         libc = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6', use_errno=True)
-        libc.clock_nanosleep.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec),
-                                         ctypes.POINTER(_Timespec)]
+        libc.clock_nanosleep.argtypes = [
+            ctypes.c_int,
+            ctypes.c_int,
+            ctypes.POINTER(_Timespec),
+            ctypes.POINTER(_Timespec),
+        ]
         libc.mlockall.argtypes = [ctypes.c_int]
         return libc
     except (OSError, AttributeError):
@@ -79,8 +83,9 @@ class LatenessHistogram:
     """Log-spaced lateness bins from 1 us to 1 s (plus underflow/overflow), constant memory."""
 
     def __init__(self, bins_per_decade: int = 20):
-        self.edges_ns = [int(round(1000 * 10 ** (i / bins_per_decade)))
-                         for i in range(6 * bins_per_decade + 1)]
+        self.edges_ns = [
+            int(round(1000 * 10 ** (i / bins_per_decade))) for i in range(6 * bins_per_decade + 1)
+        ]
         self.counts = [0] * (len(self.edges_ns) + 1)
         self.n = 0
         self.max_ns = 0
@@ -88,6 +93,7 @@ class LatenessHistogram:
 
     def add(self, lateness_ns: int) -> None:
         from bisect import bisect_right
+
         self.counts[bisect_right(self.edges_ns, lateness_ns)] += 1
         self.n += 1
         self.sum_ns += lateness_ns
@@ -107,10 +113,14 @@ class LatenessHistogram:
         return float(self.max_ns)
 
     def summary(self) -> dict:
-        return {'count': self.n,
-                'mean_us': self.sum_ns / self.n / 1e3 if self.n else math.nan,
-                'p50_us': self.quantile_ns(0.5) / 1e3, 'p99_us': self.quantile_ns(0.99) / 1e3,
-                'p999_us': self.quantile_ns(0.999) / 1e3, 'max_us': self.max_ns / 1e3}
+        return {
+            'count': self.n,
+            'mean_us': self.sum_ns / self.n / 1e3 if self.n else math.nan,
+            'p50_us': self.quantile_ns(0.5) / 1e3,
+            'p99_us': self.quantile_ns(0.99) / 1e3,
+            'p999_us': self.quantile_ns(0.999) / 1e3,
+            'max_us': self.max_ns / 1e3,
+        }
 
 
 class DeadlineLoop:
@@ -148,8 +158,12 @@ class DeadlineLoop:
         return Tick(nxt, deadline, woke, late, missed)
 
     def stats(self) -> dict:
-        return dict(self.histogram.summary(), overruns=self.overruns,
-                    missed_periods=self.missed_periods, period_us=self.period_ns / 1e3)
+        return dict(
+            self.histogram.summary(),
+            overruns=self.overruns,
+            missed_periods=self.missed_periods,
+            period_us=self.period_ns / 1e3,
+        )
 
 
 @dataclass
@@ -167,7 +181,7 @@ class OverrunPolicy:
 
     def __post_init__(self):
         if self.mode not in ('continue', 'hold', 'trip'):
-            raise ValueError(f"overrun policy must be continue, hold or trip, not {self.mode!r}")
+            raise ValueError(f'overrun policy must be continue, hold or trip, not {self.mode!r}')
 
     def decide(self, tick: Tick, loop: DeadlineLoop) -> str:
         """Returns 'run', 'hold' or 'trip' for this tick."""
@@ -179,8 +193,10 @@ class OverrunPolicy:
         if self.mode == 'hold':
             return 'hold'
         if tick.lateness_ns > self.trip_lateness_ns or tick.missed * loop.period_ns > self.trip_lateness_ns:
-            self.tripped_reason = (f'tick {tick.index} late by {tick.lateness_ns / 1e6:.3f} ms '
-                                   f'(+{tick.missed} missed periods) > {self.trip_lateness_ns / 1e6:g} ms')
+            self.tripped_reason = (
+                f'tick {tick.index} late by {tick.lateness_ns / 1e6:.3f} ms '
+                f'(+{tick.missed} missed periods) > {self.trip_lateness_ns / 1e6:g} ms'
+            )
             return 'trip'
         if self.consecutive >= self.max_consecutive:
             self.tripped_reason = f'{self.consecutive} consecutive overruns (limit {self.max_consecutive})'
@@ -188,8 +204,9 @@ class OverrunPolicy:
         return 'hold'
 
 
-def request_realtime(priority: int = 80, cpu: int | None = None, lock_memory: bool = True,
-                     freeze_gc: bool = True) -> dict:
+def request_realtime(
+    priority: int = 80, cpu: int | None = None, lock_memory: bool = True, freeze_gc: bool = True
+) -> dict:
     """Asks for the best scheduling the host grants; returns what was obtained, never raises."""
     got: dict = {}
     try:

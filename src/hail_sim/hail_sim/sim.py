@@ -1,8 +1,9 @@
 """Pure-simulation runs: mission loop, decimated time series, summary, outputs.
 
 :func:`run` drives a :class:`hail_sim.plant.Plant` through its mission in chunks of I/O periods,
-keeps a decimated time series (one row per ``output.decimation_period``; nothing per step or per
-period is kept), stops at the mission duration or the SOC stop, and returns a :class:`RunResult`.
+keeps a decimated time series (one row per ``output.decimation_period``, the mean over that block
+of I/O periods; nothing per step or per period is kept), stops at the mission duration or the SOC
+stop, and returns a :class:`RunResult`.
 :func:`write_outputs` writes ``timeseries.npz`` (one array per column), ``summary.json`` and PNG plots.
 """
 
@@ -86,29 +87,35 @@ def run(
     try:
         while done < n_total:
             n = min(chunk, n_total - done)
-            out = plant.advance_io_period(n)
+            try:
+                out = plant.advance_io_period(n)
+            except SimulationError as e:
+                error = str(e)
+                out = e.outputs
             got = len(out)
             data = out.data
-            # decimate: the row at the end of each d_periods block (global period numbering)
-            first = (d_periods - 1 - done) % d_periods
-            if got > first:
-                sel = data[first:got:d_periods]
-                series_arr[n_rows : n_rows + len(sel)] = sel
-                n_rows += len(sel)
+            # decimate: one row per block of d_periods periods, the block mean (t: the block end);
+            # chunks are whole blocks, so blocks never straddle two calls (the last may be partial)
+            full = got // d_periods
+            if full:
+                blk = data[: full * d_periods].reshape(full, d_periods, K.N_OUT)
+                series_arr[n_rows : n_rows + full] = blk.mean(axis=1)
+                series_arr[n_rows : n_rows + full, K.COL['t']] = blk[:, -1, K.COL['t']]
+                n_rows += full
+            rest = got - full * d_periods
+            if rest:
+                series_arr[n_rows] = data[full * d_periods : got].mean(axis=0)
+                series_arr[n_rows, K.COL['t']] = data[got - 1, K.COL['t']]
+                n_rows += 1
             done += got
             if bar is not None:
                 bar.update(round(done * tio) - round(last_t))
                 last_t = done * tio
-                bar.set_postfix_str(
-                    f'SOC {plant.soc:.4f} v {data[got - 1, K.COL["speed"]]:.2f} m/s', refresh=False
-                )
-            if plant.status == K.ST_SOC_STOP:
-                if got and (done % d_periods) != 0:
-                    series_arr[n_rows] = data[got - 1]
-                    n_rows += 1
+                if got:
+                    v = data[got - 1, K.COL['speed']]
+                    bar.set_postfix_str(f'SOC {plant.soc:.4f} v {v:.2f} m/s', refresh=False)
+            if plant.status == K.ST_SOC_STOP or rest or error:
                 break
-    except SimulationError as e:
-        error = str(e)
     finally:
         if bar is not None:
             bar.close()

@@ -211,6 +211,28 @@ class SimLoop:
             return None
         return self._demand()
 
+    def realtime_step(self, fb: r.PackFeedback | None) -> tuple[r.PackCurrentDemand | None, bool]:
+        """Realtime HAIL: runs the next period on the newest reply whatever its stamp (the clock
+        does not wait). Returns (demand, fresh): fresh is False when the reply to the previous
+        demand had not arrived in time (a missed exchange: the last voltage is held)."""
+        if not self.LI[LI_STARTED]:
+            return self.start(), True
+        pending = int(self.LI[LI_PENDING])
+        fresh = fb is not None and fb.stamp_ns >= pending >= 0
+        if fb is not None and fb.stamp_ns >= 0:
+            if fb.health != r.PackHealth.GOOD or not fb.load_on:
+                self.bridge_reason = f'{fb.health.name}, load {"on" if fb.load_on else "off"}'
+                self.LI[LI_FINISHED] = FINISH_BRIDGE
+                self.LI[LI_PENDING] = -1
+                return None, fresh
+            if math.isfinite(fb.voltage_v) and fb.voltage_v > 0:
+                self.L[L_V_FB] = fb.voltage_v
+        v = self.L[L_V_FB]
+        if self.finished or self._run(1, v if math.isfinite(v) else None) is None:
+            self.LI[LI_PENDING] = -1
+            return None, fresh
+        return self._demand(), fresh
+
     # -- telemetry ------------------------------------------------------------------------------
     def telemetry(self) -> tuple[r.PackState, r.PackState, r.DriveState]:
         """Records for the sim pack (what the plant ran on), the twin and the drive, now."""
