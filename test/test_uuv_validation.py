@@ -57,9 +57,9 @@ def test_seed_mission_averaged(name, results):
     assert s['predicted_endurance_s'] == pytest.approx(expect_end, rel=1e-12)
     if soc_seed is not None:
         assert s['end_soc'] == pytest.approx(soc_seed, abs=soc_tol)
-        # the seed's endurance follows from its end SOC the same way
-        seed_end = 43200 * 0.65 / (0.85 - soc_seed)
-        assert seed_end == pytest.approx({'uuv_lwv_3kt_12h': 128102, 'uuv_mp_3kt_12h': 78458}[name], abs=2)
+        # the endurance extrapolation reproduces the seed's 35:35:02 / 21:47:38 from the seed's SOC
+        seed_end = sim.predicted_endurance(43200.0, 0.85, soc_seed)
+        assert sim.hms(seed_end) == {'uuv_lwv_3kt_12h': '35:35:02', 'uuv_mp_3kt_12h': '21:47:38'}[name]
     # end open-circuit voltage per cell against the real test pack (validation data)
     ocv_cell = s['end_open_circuit_voltage_v'] / rt.vehicle.pack.n_series
     assert ocv_cell == pytest.approx(ocv_seed, abs=0.06)

@@ -12,7 +12,6 @@ any other unknown top-level key is rejected.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, Literal
 
@@ -477,5 +476,4 @@ __all__ = [
     'register_trial_section',
     'switching_step_limit',
     'knots',
-    'math',
 ]

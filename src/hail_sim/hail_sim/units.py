@@ -109,17 +109,9 @@ def list_to_si(value: Any, dim: str) -> list[float]:
 
 def Q(dim: str):  # noqa: N802 - reads like a type
     """Annotated float type: a quantity of dimension ``dim`` converted to SI."""
-    return Annotated[float, BeforeValidator(lambda v, _d=dim: v if isinstance(v, _SI) else to_si(v, _d))]
+    return Annotated[float, BeforeValidator(lambda v, _d=dim: to_si(v, _d))]
 
 
 def QList(dim: str):  # noqa: N802
     """Annotated list type: ``{unit, values}`` converted to a list of SI floats."""
     return Annotated[list[float], BeforeValidator(lambda v, _d=dim: list_to_si(v, _d))]
-
-
-class _SI(float):
-    """A float already in SI (lets code build configs programmatically: ``si(0.011)``)."""
-
-
-def si(x: float) -> _SI:
-    return _SI(x)
