@@ -41,6 +41,7 @@ def test_run_writes_outputs(tmp_path, capsys):
     assert s['energy_wh'] * 3600 == pytest.approx(s['average_power_w'] * s['run_length_s'], rel=1e-12)
     assert s['end_soc'] < s['start_soc']
     assert s['error'] is None
+    assert s['ns_per_step'] < 600.0  # 10x regression bound (about 55 ns per 11 us step, bench/README.md)
     for name in ('speed', 'power', 'current', 'voltage', 'soc'):
         data = (out / f'{name}.png').read_bytes()
         assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 5000
