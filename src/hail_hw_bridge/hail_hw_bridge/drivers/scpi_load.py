@@ -104,7 +104,7 @@ DIALECTS: dict[str, LoadDialect] = {
     ),
     'chroma63600': LoadDialect(
         key='chroma63600', family='Chroma 63600',
-        idn_pattern=r'6360\d',
+        idn_pattern=r'636[0-4]\d',
         setup=('CHAN {channel}', '*CLS'),
         cc_mode='MODE {mode}', cc_mode_query='MODE?', cc_mode_replies=('CCL', 'CCM', 'CCH'),
         set_current='CURR:STAT:L1 {a}', current_query='CURR:STAT:L1?',
@@ -245,6 +245,12 @@ class ScpiLoad(DCLoad):
         d = self.dialect
         safe_call(problems, 'current 0', self.link.write, self._cmd(d.set_current, a=fmt(0.0)))
         safe_call(problems, 'input off', self.link.write, d.input_off)
+        if not problems:   # confirm (also makes the sequence synchronous with the instrument)
+            try:
+                if self.input_state():
+                    problems.append('input off: the load still reports its input on')
+            except Exception as exc:  # noqa: BLE001 - never raise from here
+                problems.append(f'input off: cannot confirm: {exc}')
         return problems
 
     def close(self) -> None:

@@ -126,6 +126,12 @@ class ScpiSupply(DCSupply):
     def safe_state(self) -> list[str]:
         problems: list[str] = []
         safe_call(problems, 'output off', self.link.write, self._c(self.dialect.out_off))
+        if not problems:
+            try:
+                if self.output_state():
+                    problems.append('output off: the supply still reports its output on')
+            except Exception as exc:  # noqa: BLE001 - never raise from here
+                problems.append(f'output off: cannot confirm: {exc}')
         return problems
 
     def close(self) -> None:

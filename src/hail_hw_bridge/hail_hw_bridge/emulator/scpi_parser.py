@@ -76,7 +76,7 @@ class _Node:
     suffix: bool
 
 
-_SPEC_TOKEN = re.compile(r'(\[)?:?([A-Za-z*]+)(#)?(\])?')
+_SPEC_TOKEN = re.compile(r'(\[)?:?([A-Za-z*][A-Za-z0-9*]*?)(#)?(\])?(?=[:\[]|$)')
 
 
 def _compile(spec: str) -> tuple[_Node, ...]:
@@ -89,7 +89,7 @@ def _compile(spec: str) -> tuple[_Node, ...]:
             raise ValueError(f'bad command spec {spec!r} at {pos}')
         opt = bool(m.group(1))
         word = m.group(2)
-        short = ''.join(ch for ch in word if ch.isupper() or ch == '*') or word.upper()
+        short = ''.join(ch for ch in word if ch.isupper() or ch.isdigit() or ch == '*') or word.upper()
         nodes.append(_Node(word.upper(), short.upper(), opt, bool(m.group(3))))
         pos = m.end()
     return tuple(nodes)

@@ -1,0 +1,203 @@
+"""The emulator's SCPI parser, error queue and bench physics, in-process (no sockets)."""
+
+from __future__ import annotations
+
+import pytest
+
+from hail_hw_bridge.emulator.bench import Bench, BenchConfig, Imperfections
+from hail_hw_bridge.emulator.frontends import (BK8500Frontend, Instrument, build_control_tree,
+                                               build_load_tree, build_supply_tree,
+                                               make_scpi_session)
+from hail_hw_bridge.drivers import bk8500 as bk
+
+
+@pytest.fixture(scope='module')
+def bench_cfg():
+    return BenchConfig(lockstep=True)
+
+
+def load_session(persona='n3300a', bench=None):
+    bench = bench or Bench(BenchConfig(lockstep=True))
+    inst = Instrument(bench, 'EMU,' + persona, None, 'load', persona)
+    return bench, make_scpi_session(build_load_tree(persona), inst)
+
+
+def errors(s):
+    out = []
+    while True:
+        e = s.execute('SYST:ERR?')
+        if e.startswith('0,'):
+            return out
+        out.append(e)
+
+
+def test_short_long_forms_case_and_optional_nodes():
+    b, s = load_session()
+    s.execute('INPut:STATe ON')
+    s.execute('sour:curr:lev:imm:ampl 1.5')
+    assert b.load.setpoint_a == 1.5
+    s.execute('CURRENT 2.25')
+    assert s.execute('SOURce:CURRent:LEVel:IMMediate:AMPLitude?') == '2.250000'
+    assert s.execute('curr?') == '2.250000'
+    assert s.execute('MEASure:SCALar:CURRent:DC?') == s.execute('MEAS:CURR?')
+    assert errors(s) == []
+
+
+def test_compound_messages_and_path_rule():
+    b, s = load_session()
+    # relative header after ';' resolves under the previous node (CURR:PROT -> CURR:PROT:STAT)
+    s.execute('CURR:PROT 5.5;PROT:STAT ON')   # PROT relative to CURR
+    assert b.load.prot_current_a == 5.5 and b.load.prot_enabled
+    reply = s.execute('INP ON;CURR 1.0;:MEAS:VOLT?;*IDN?;MEAS:CURR?')
+    v, idn, i = reply.split(';')
+    assert idn == 'EMU,n3300a' and float(i) == 1.0 and 15 < float(v) < 21
+    assert errors(s) == []
+
+
+def test_error_codes_and_queue():
+    b, s = load_session()
+    assert s.execute('FOO:BAR?') is None
+    s.execute('CURR 99')                       # range is 60 A
+    s.execute('CURR abc')
+    s.execute('CURR')
+    s.execute('INP maybe')
+    s.execute('MODE:CURR 1')
+    s.execute('CU$R 1')
+    assert errors(s) == ['-113,"Undefined header;FOO:BAR?"', '-222,"Data out of range;99"',
+                         '-104,"Data type error;abc"', '-109,"Missing parameter;CURR"',
+                         '-224,"Illegal parameter value;maybe"',
+                         '-108,"Parameter not allowed;MODE:CURR"', '-102,"Syntax error;CU$R"']
+    for _ in range(25):
+        s.execute('NOPE')
+    errs = errors(s)
+    assert len(errs) == 20 and errs[-1] == '-350,"Queue overflow"'
+    s.execute('NOPE')
+    s.execute('*CLS')
+    assert errors(s) == []
+
+
+def test_command_error_discards_rest_execution_error_does_not():
+    b, s = load_session()
+    assert s.execute('BOGUS;CURR 1.0;CURR?') is None
+    assert b.load.setpoint_a == 0.0
+    assert s.execute('CURR 99;CURR 2.0;CURR?') == '2.000000'
+    assert [e[:4] for e in errors(s)] == ['-113', '-222']
+
+
+def test_personas_reject_other_dialects():
+    _, s = load_session('chroma63600')
+    s.execute('MODE:CURR')        # 6060B syntax on a Chroma
+    s.execute(':SOUR:FUNC CURR')  # Rigol syntax
+    assert [e[:4] for e in errors(s)] == ['-113', '-113']
+    b, s = load_session('bk8600')
+    s.execute('CURR 1.0')
+    assert errors(s) == ['-200,"Execution error;not in remote: send SYST:REM first"']
+    s.execute('SYST:REM;CURR 1.0')
+    assert b.load.setpoint_a == 1.0 and errors(s) == []
+
+
+def test_chroma_protection_latches_input_off():
+    b, s = load_session('chroma63600')
+    s.execute('MODE CCL;LOAD ON;CURR:STAT:L1 1.0')
+    assert b.load.input_on and b.load.range_a == 6.0
+    ctl = make_scpi_session(build_control_tree(), Instrument(b, 'ctl', None, 'control'))
+    b.load.vlim_v = 21.0
+    ctl.execute('EMUL:FAULT:OVOLT 2.0')
+    assert not b.load.input_on and b.load.tripped == 'over voltage'
+    s.execute('LOAD ON')
+    assert errors(s)[0].startswith('-221,"Settings conflict;protection latched')
+    assert s.execute('LOAD:PROT?') == '1'
+    ctl.execute('EMUL:FAULT:CLEAR')
+    s.execute('LOAD:PROT:CLE;LOAD ON')
+    assert b.load.input_on and s.execute('LOAD:PROT?') == '0'
+
+
+def test_supply_channels_and_ovp_trip():
+    b = Bench(BenchConfig(lockstep=True))
+    s = make_scpi_session(build_supply_tree(), Instrument(b, 'sup', None, 'supply'))
+    s.execute('VOLT 21;CURR 3;VOLT:PROT 21.5;OUTP ON')
+    assert b.i_supply == pytest.approx(3.0) and b._i_pack == pytest.approx(-3.0)
+    s.execute(':SOUR2:VOLT 5')
+    s.execute(':OUTP CH2,ON')
+    assert [e[:4] for e in errors(s)] == ['-222', '-222']
+    assert s.execute(':MEAS:VOLT? CH1;:OUTP? CH1').split(';')[1] == '1'
+    ctl = make_scpi_session(build_control_tree(), Instrument(b, 'ctl', None, 'control'))
+    ctl.execute('EMUL:FAULT:OVOLT 3.0')
+    assert not b.supply.output_on and b.supply.tripped == 'over voltage'
+
+
+def test_load_current_imperfections_and_quantisation():
+    b = Bench(BenchConfig(lockstep=True))
+    b.imp = Imperfections(cmd_gain=0.045, cmd_offset_a=-0.01, quantum_a=0.02)
+    b.load.input_on = True
+    b.load.setpoint_a = 1.234
+    b.changed()
+    assert b.i_load == pytest.approx(1.24 * 1.045 - 0.01, abs=1e-12)
+
+
+def test_seed_imperfections_within_seed_bounds():
+    for seed in range(20):
+        imp = Imperfections.seed(Bench(BenchConfig(seed=seed, lockstep=True)).rng)
+        assert abs(imp.cmd_gain) <= 0.045 and abs(imp.v_gain) <= 0.0025
+        assert abs(imp.v_offset_v) <= 0.040 and imp.quantum_a == 0.02
+
+
+def test_lockstep_time_logger_and_save_restore_are_reproducible():
+    b = Bench(BenchConfig(lockstep=True, imperfections='seed', seed=7))
+    ctl = make_scpi_session(build_control_tree(), Instrument(b, 'ctl', None, 'control'))
+    _, s = load_session(bench=b)
+    s.execute('INP ON;CURR 2.0')
+    ctl.execute('EMUL:TIME 5.0')
+    assert b.log_count == 2 and [x.t_s for x in b.log] == [2.0, 4.0]
+    assert b.i_load != 2.0 and abs(b.i_load / 2.0 - 1) < 0.05   # seed command error
+    assert b.pack.soc == pytest.approx(0.85 - b.i_load * 5.0 / 3060.0, rel=1e-9)
+    blob = ctl.execute('EMUL:STATE?')
+
+    def run():
+        out = []
+        for k in range(1, 200):
+            ctl.execute(f'EMUL:TIME {5.0 + k * 0.001!r}')
+            out.append(s.execute(f'CURR {1.0 + (k % 7) * 0.1:.4f};:MEAS:VOLT?;:MEAS:CURR?'))
+        return out, ctl.execute('EMUL:PACK?')
+
+    first = run()
+    ctl.execute('EMUL:STATE ' + blob)
+    second = run()
+    assert first == second
+    ctl.execute('EMUL:TIME 1.0')                  # backwards: refused
+    ctl.execute('EMUL:STATE "bm90IGEgc3RhdGU="')
+    errs = []
+    while True:
+        e = ctl.execute('SYST:ERR?')
+        if e.startswith('0,'):
+            break
+        errs.append(e[:4])
+    assert errs == ['-222', '-224']
+
+
+def test_adc_spikes_and_noise_are_seeded():
+    def sample(seed):
+        b = Bench(BenchConfig(lockstep=True, seed=seed))
+        b.imp = Imperfections(adc_noise_v=0.002, spike_prob=0.05, spike_v=0.5,
+                              vmon_gain=19.3742 / 19.55)
+        return [b.read_ai([0])[0] for _ in range(2000)], b
+    a, b = sample(3)
+    c, _ = sample(3)
+    assert a == c
+    nominal = b.v_term / 6 * 19.3742 / 19.55
+    spikes = sum(abs(v - nominal) > 0.05 for v in a)
+    assert 50 < spikes < 150       # about 5 % of 2000, most spikes are far above the noise
+
+
+def test_bk8500_frontend_status_codes():
+    b = Bench(BenchConfig(lockstep=True))
+    fe = BK8500Frontend(b)
+    st = lambda f: fe.handle(f)[3]   # noqa: E731
+    assert st(bk.build_frame(0, bk.CMD_SET_CC, bk.u32(10000))) == 0xC0   # not remote yet
+    assert st(bk.build_frame(0, bk.CMD_REMOTE, b'\x01')) == 0x80
+    bad = bytearray(bk.build_frame(0, bk.CMD_SET_CC, bk.u32(10000)))
+    bad[25] ^= 0xFF
+    assert st(bytes(bad)) == 0x90
+    assert st(bk.build_frame(0, 0x77)) == 0xB0
+    assert st(bk.build_frame(0, bk.CMD_SET_CC, bk.u32(10**7))) == 0xA0    # 1000 A
+    assert fe.handle(bk.build_frame(5, bk.CMD_REMOTE, b'\x01')) is None   # other address
