@@ -19,6 +19,10 @@ Per plant step:
   exact ZOH update of each RL axis (speed frozen over the step), rotor angle, explicit mechanics.
 - ``averaged`` (mode 1): ideal current-regulated inverter (iq = iq*, id = 0), steady-state dq
   voltages, mean conduction loss of a sinusoidal current, semi-implicit mechanics (any step).
+
+Caching: numba's on-disk cache (``cache=True``) is invalidated by changes to *this* file only. The
+cell functions from :mod:`hail_sim.battery` are compiled into these kernels, so after editing them
+touch this file (or remove ``__pycache__/uuv_kernel*.nb*``) to force a recompile.
 """
 
 from __future__ import annotations
