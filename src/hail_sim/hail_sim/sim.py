@@ -203,7 +203,9 @@ def _plots(result: RunResult, out_dir: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     s = result.series
-    th = s['t'] / 3600.0
+    t_end = float(s['t'][-1])
+    scale, unit = (1.0, 's') if t_end < 600.0 else ((60.0, 'min') if t_end < 3 * 3600.0 else (3600.0, 'h'))
+    th = s['t'] / scale
     specs = [
         ('speed', 'speed [m/s]', [('speed', 'speed'), ('speed_cmd', 'command')]),
         ('power', 'power [W]', [('p_bat', 'battery'), ('p_bus', 'motor bus'), ('p_payload', 'payload')]),
@@ -216,7 +218,7 @@ def _plots(result: RunResult, out_dir: Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(8, 3.2), dpi=100)
         for col, label in curves:
             ax.plot(th, s[col], label=label, lw=1.0)
-        ax.set_xlabel('time [h]')
+        ax.set_xlabel(f'time [{unit}]')
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
         ax.set_title(f'{result.trial} ({result.fidelity})')
