@@ -6,7 +6,7 @@ ament_setup = runpy.run_path(os.path.join(HERE, '..', '..', 'tools', 'ament_pyth
 
 ament_setup(
     HERE,
-    executables={'hail-sim': 'hail_sim.cli'},
+    executables={'hail-sim': 'hail_sim.cli', 'sim_node': 'hail_sim.sim_node'},
     console_scripts={'hail-sim': 'hail_sim.cli:main'},
     install_requires=['numpy', 'numba', 'PyYAML', 'pydantic', 'tqdm', 'matplotlib'],
     # config/ is the repository's top-level config tree (a symlink here), shipped as package data.

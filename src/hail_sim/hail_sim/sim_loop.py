@@ -41,6 +41,7 @@ LI_PENDING = 0  # stamp (ns) of the demand awaiting its reply, -1 if none
 LI_DUPLICATES = 1
 LI_FINISHED = 2  # 0 running, else a FINISH_* code
 LI_STARTED = 3
+LI_END = 4  # the last period has run (FINISH_* code); its demand still goes out and is answered
 
 FINISH_DURATION, FINISH_SOC, FINISH_STOPPED, FINISH_BRIDGE, FINISH_ERROR = 1, 2, 3, 4, 5
 FINISH_TEXT = {
@@ -74,7 +75,7 @@ class SimLoop:
         self.n_periods = int(round(duration / plant.io_period))
         self.L = np.zeros(L_LAST + K.N_OUT)
         self.L[L_V_FB] = math.nan
-        self.LI = np.zeros(4, dtype=np.int64)
+        self.LI = np.zeros(5, dtype=np.int64)
         self.LI[LI_PENDING] = -1
         self.error = ''
         self.bridge_reason = ''
@@ -120,6 +121,8 @@ class SimLoop:
         self.plant.restore(Snapshot(arrays['plant_X'], arrays['plant_XI'], self.plant.fidelity))
         self.L[:] = arrays['loop_L']
         self.LI[:] = arrays['loop_LI']
+        if self.LI[LI_FINISHED] == FINISH_STOPPED:  # a stop request ends a run, not the trial
+            self.LI[LI_FINISHED] = 0
 
     def request_stop(self) -> None:
         if not self.finished:
@@ -129,7 +132,7 @@ class SimLoop:
     def _run(self, n: int, v_ext) -> np.ndarray | None:
         n = min(n, self.n_periods - self.period)
         if n <= 0:
-            self.LI[LI_FINISHED] = FINISH_DURATION
+            self.LI[LI_END] = FINISH_DURATION
             return None
         try:
             out = self.plant.advance_io_period(n, external_pack_voltage=v_ext)
@@ -145,18 +148,26 @@ class SimLoop:
         self.L[L_DIST] += float(np.sum(data[:, K.COL['speed']])) * T
         self.L[L_LAST:] = data[-1]
         if self.plant.status == K.ST_SOC_STOP:
-            self.LI[LI_FINISHED] = FINISH_SOC
+            self.LI[LI_END] = FINISH_SOC
         elif self.period >= self.n_periods:
-            self.LI[LI_FINISHED] = FINISH_DURATION
+            self.LI[LI_END] = FINISH_DURATION
         return data
+
+    def _end_reached(self) -> bool:
+        """After the reply to the last period's demand: the loop is finished."""
+        if self.LI[LI_END] and not self.finished:
+            self.LI[LI_FINISHED] = self.LI[LI_END]
+        return bool(self.finished)
 
     def advance(self, n: int) -> np.ndarray | None:
         """Pure mode: n periods on the plant's own pack (fewer at the end); None when finished."""
         if self.hail:
             raise RuntimeError('advance() is for pure mode; HAIL modes step on feedback')
-        if self.finished:
+        if self.finished or self._end_reached():
             return None
-        return self._run(n, None)
+        data = self._run(n, None)
+        self._end_reached()
+        return data
 
     def _demand(self) -> r.PackCurrentDemand | None:
         if self.finished:
@@ -175,7 +186,8 @@ class SimLoop:
         if self.LI[LI_STARTED]:
             return self._demand() if self.LI[LI_PENDING] >= 0 else None
         self.LI[LI_STARTED] = 1
-        if self._run(1, None) is None and self.finished != FINISH_DURATION:
+        if self._run(1, None) is None:
+            self._end_reached()
             return None
         return self._demand()
 
@@ -204,10 +216,9 @@ class SimLoop:
         if not (math.isfinite(fb.voltage_v) and fb.voltage_v > 0):
             raise LoopProtocolError(f'reply for {fb.stamp_ns} ns carries pack voltage {fb.voltage_v}')
         self.L[L_V_FB] = fb.voltage_v
-        if self.finished or self._run(1, fb.voltage_v) is None:
+        if self._end_reached() or self._run(1, fb.voltage_v) is None:
+            self._end_reached()
             self.LI[LI_PENDING] = -1
-            if not self.finished:
-                self.LI[LI_FINISHED] = FINISH_DURATION
             return None
         return self._demand()
 
@@ -228,7 +239,8 @@ class SimLoop:
             if math.isfinite(fb.voltage_v) and fb.voltage_v > 0:
                 self.L[L_V_FB] = fb.voltage_v
         v = self.L[L_V_FB]
-        if self.finished or self._run(1, v if math.isfinite(v) else None) is None:
+        if self._end_reached() or self._run(1, v if math.isfinite(v) else None) is None:
+            self._end_reached()
             self.LI[LI_PENDING] = -1
             return None, fresh
         return self._demand(), fresh

@@ -1,0 +1,445 @@
+"""hail_sim node: runs a trial's plant on the ROS graph (a thin adapter over SimLoop).
+
+    ros2 run hail_sim sim_node --ros-args -p trial:=uuv_lwv_3kt_demo -p mode:=hail -p timing:=lockstep
+    python -m hail_sim.sim_node --ros-args --params-file sim.yaml
+
+Modes: `pure` (the plant's own pack) or `hail` (the bridge's voltage closes the loop; the
+plant's pack runs alongside as the twin). Timing:
+- `asap` (pure only): as fast as the kernels go, /clock published;
+- `lockstep` (hail): period j+1 runs only when the bridge's reply to period j has arrived;
+  deterministic, /clock published, a reply timeout ends the run ("bridge lost");
+- `realtime`: absolute deadlines on a dedicated thread with the best scheduling the host grants;
+  a late reply holds the last voltage (a missed exchange); overrun policy continue/hold/trip.
+Services /hail/sim/snapshot, /hail/sim/pause, /hail/sim/stop. On finishing it prints one line
+`HAIL_SIM_RESULT {json}` and exits 0 (duration, SOC stop, stop request) or 3 (bridge trip,
+simulation error, lost bridge, overrun trip).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+
+from hail_msgs_py import contract
+from hail_msgs_py import records as r
+from hail_msgs_py.ros import (
+    RecordPublisher,
+    create_record_subscription,
+    init,
+    parse_node_args,
+    shutdown_exceptions,
+)
+
+from .sim_loop import FINISH_BRIDGE, FINISH_ERROR, SimLoop
+
+PARAMETERS = {
+    'trial': 'trial name (config/trials) or YAML path (required)',
+    'fidelity': "switching | averaged (default: the trial's)",
+    'mode': 'pure | hail (default pure)',
+    'timing': 'asap | lockstep | realtime (default: asap for pure, lockstep for hail)',
+    'duration_s': 'run length in sim seconds, 0 = the mission duration',
+    'telemetry_rate_hz': 'pack/drive state rate in sim time (default 50)',
+    'snapshot_dir': 'directory for snapshots ("" = none)',
+    'snapshot_period_s': 'sim seconds between periodic snapshots, 0 = only on request',
+    'snapshot_keep': 'snapshots kept (default 5)',
+    'resume_from': 'snapshot path, or "latest" in snapshot_dir ("" = fresh start)',
+    'reply_timeout_s': 'lockstep: wall seconds without a reply before the run ends (default 5)',
+    'overrun_policy': 'realtime: continue | hold | trip (default trip)',
+    'max_consecutive_overruns': 'realtime trip: consecutive overruns (default 10)',
+    'trip_lateness_ms': 'realtime trip: one tick this late (default 50)',
+    'grace_s': 'realtime: startup grace period, wall seconds (default 1)',
+    'realtime_priority': 'SCHED_FIFO priority to ask for, 0 = do not ask (default 80)',
+    'realtime_cpu': 'CPU to pin the realtime thread to, -1 = no pinning',
+}
+
+EXIT_OK, EXIT_FAILED = 0, 3
+
+
+class SimNode:
+    def __init__(self, rclpy):
+        from rclpy.node import Node
+        from std_srvs.srv import SetBool, Trigger
+
+        from .config import load_trial
+        from .plant import Plant
+        from .snapshot import SnapshotStore, config_hash, load_snapshot
+
+        self.rclpy = rclpy
+        self.node = node = Node(contract.SIM_NODE)
+        p = {
+            k: node.declare_parameter(k, v).value
+            for k, v in (
+                ('trial', ''),
+                ('fidelity', ''),
+                ('mode', 'pure'),
+                ('timing', ''),
+                ('duration_s', 0.0),
+                ('telemetry_rate_hz', contract.TELEMETRY_RATE_HZ),
+                ('snapshot_dir', ''),
+                ('snapshot_period_s', 0.0),
+                ('snapshot_keep', 5),
+                ('resume_from', ''),
+                ('reply_timeout_s', 5.0),
+                ('overrun_policy', 'trip'),
+                ('max_consecutive_overruns', 10),
+                ('trip_lateness_ms', 50.0),
+                ('grace_s', 1.0),
+                ('realtime_priority', 80),
+                ('realtime_cpu', -1),
+            )
+        }
+        self.p = p
+        if not p['trial']:
+            raise ValueError('parameter trial is required')
+        if p['mode'] not in ('pure', 'hail'):
+            raise ValueError(f'parameter mode must be pure or hail, not {p["mode"]!r}')
+        self.hail = p['mode'] == 'hail'
+        self.timing = p['timing'] or ('lockstep' if self.hail else 'asap')
+        allowed = ('lockstep', 'realtime') if self.hail else ('asap', 'realtime')
+        if self.timing not in allowed:
+            raise ValueError(
+                f'timing {self.timing!r} is not valid in {p["mode"]} mode ({", ".join(allowed)})'
+            )
+        self.rt = load_trial(p['trial'])
+        plant = Plant(self.rt, p['fidelity'] or None)
+        self.loop = SimLoop(plant, hail=self.hail, duration_s=p['duration_s'] or None)
+        self.hash = config_hash(self.rt.trial, self.rt.vehicle, self.rt.mission, plant.fidelity)
+        self.store = SnapshotStore(p['snapshot_dir'], keep=p['snapshot_keep']) if p['snapshot_dir'] else None
+        self.resumed_from = ''
+        if p['resume_from']:
+            path = self.store.latest() if p['resume_from'] == 'latest' and self.store else p['resume_from']
+            if path is None:
+                raise ValueError(f'resume_from=latest but no snapshot in {p["snapshot_dir"]!r}')
+            arrays, meta = load_snapshot(path, expect_config_hash=self.hash)
+            self.loop.restore_arrays(arrays)
+            self.resumed_from = str(path)
+        period = self.loop.period_ns * 1e-9
+        self.telemetry_every = max(1, round(1.0 / (p['telemetry_rate_hz'] * period)))
+        self.snapshot_every = round(p['snapshot_period_s'] / period) if p['snapshot_period_s'] > 0 else 0
+        self.pub = {
+            k: RecordPublisher(node, k) for k in ('sim_pack_state', 'drive_state', 'clock', 'diagnostics')
+        }
+        if self.hail:
+            self.pub['twin_pack_state'] = RecordPublisher(node, 'twin_pack_state')
+            self.pub['pack_current_demand'] = RecordPublisher(node, 'pack_current_demand')
+            create_record_subscription(node, 'pack_feedback', self._on_feedback)
+        node.create_service(Trigger, contract.SERVICES['snapshot'].name, self._srv_snapshot)
+        node.create_service(SetBool, contract.SERVICES['pause'].name, self._srv_pause)
+        node.create_service(Trigger, contract.SERVICES['stop'].name, self._srv_stop)
+        node.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, self._publish_diagnostics)
+        self.paused = False
+        self.started = False
+        self.done = threading.Event()
+        self.exit_code = EXIT_OK
+        self.extra_reason = ''
+        self.last_progress = time.monotonic()
+        self.wall_start = None
+        self.latest_fb: r.PackFeedback | None = None
+        self.held_fb: r.PackFeedback | None = None  # lockstep reply received while paused
+        self.missed_exchanges = 0
+        self.rt_loop = None
+        self.rt_got: dict = {}
+        self.last_snapshot = ''
+        self.log = node.get_logger()
+        self.log.info(
+            f'trial {self.rt.trial.name}: {p["mode"]} / {self.timing}, {plant.fidelity} at '
+            f'h = {plant.h * 1e6:g} us, I/O period {period * 1e3:g} ms, '
+            f'{self.loop.n_periods} periods'
+            + (f', resumed from {self.resumed_from}' if self.resumed_from else '')
+        )
+
+    # -- shared ----------------------------------------------------------------------------------
+    def _after_period(self) -> None:
+        j = self.loop.period
+        if j % self.telemetry_every == 0 or self.loop.finished:
+            self._publish_telemetry()
+        if self.snapshot_every and j % self.snapshot_every == 0 and self.store:
+            self._snapshot('periodic')
+
+    def _publish_telemetry(self) -> None:
+        sim, twin, drive = self.loop.telemetry()
+        self.pub['sim_pack_state'].publish(sim)
+        self.pub['drive_state'].publish(drive)
+        if self.hail:
+            self.pub['twin_pack_state'].publish(twin)
+        if self.timing != 'realtime':
+            self.pub['clock'].publish(r.ClockTick(self.loop.stamp_ns))
+
+    def _snapshot(self, reason: str) -> str:
+        path = self.store.save(
+            self.loop.state_arrays(),
+            step_index=self.loop.plant.step_index,
+            sim_time_s=self.loop.plant.t,
+            config_hash=self.hash,
+            reason=reason,
+            extra={'trial': self.rt.trial.name, 'mode': self.p['mode'], 'timing': self.timing},
+        )
+        self.last_snapshot = str(path)
+        return self.last_snapshot
+
+    def _finish(self, extra_reason: str = '', failed: bool = False) -> None:
+        if self.done.is_set():
+            return
+        if extra_reason:
+            self.extra_reason = extra_reason
+            self.loop.request_stop()
+        if failed or self.loop.finished in (FINISH_BRIDGE, FINISH_ERROR):
+            self.exit_code = EXIT_FAILED
+        self._publish_telemetry()
+        if self.store:
+            self._snapshot('final')
+        e = self.loop.energies()
+        result = {
+            'trial': self.rt.trial.name,
+            'mode': self.p['mode'],
+            'timing': self.timing,
+            'fidelity': self.loop.plant.fidelity,
+            'reason': self.extra_reason or self.loop.finish_text,
+            'exit_code': self.exit_code,
+            'periods': self.loop.period,
+            'sim_time_s': self.loop.plant.t,
+            'wall_s': time.monotonic() - self.wall_start if self.wall_start else 0.0,
+            'soc': self.loop.plant.soc,
+            'battery_j': e['battery_j'],
+            'hail_j': e['hail_j'],
+            'twin_j': e['twin_j'],
+            'charge_c': e['charge_c'],
+            'duplicates': int(self.loop.LI[1]),
+            'missed_exchanges': self.missed_exchanges,
+            'last_snapshot': self.last_snapshot,
+            'resumed_from': self.resumed_from,
+        }
+        if self.rt_loop is not None:
+            result['timing_stats'] = self.rt_loop.stats()
+            result['scheduling'] = self.rt_got
+        print('HAIL_SIM_RESULT ' + json.dumps(result), flush=True)
+        self.log.info(f'finished: {result["reason"]}')
+        self.done.set()
+
+    # -- lockstep --------------------------------------------------------------------------------
+    def _on_feedback(self, fb: r.PackFeedback) -> None:
+        if self.timing == 'realtime':
+            self.latest_fb = fb
+            return
+        if not self.started or self.done.is_set():
+            return
+        if self.paused:
+            self.held_fb = fb
+            return
+        self._lockstep_step(fb)
+
+    def _lockstep_step(self, fb: r.PackFeedback) -> None:
+        from .sim_loop import LoopProtocolError
+
+        try:
+            demand = self.loop.on_feedback(fb)
+        except LoopProtocolError as e:
+            self._finish(f'loop protocol error: {e}', failed=True)
+            return
+        if demand is None and not self.loop.finished:
+            return  # a duplicate
+        self.last_progress = time.monotonic()
+        self._after_period()
+        if demand is None:
+            self._finish()
+        else:
+            self.pub['pack_current_demand'].publish(demand)
+
+    def _lockstep_watch(self) -> None:
+        if self.done.is_set():
+            return
+        if not self.started:
+            # start when the bridge listens and answers on the contract topics
+            demand_pub = self.pub['pack_current_demand'].publisher
+            if demand_pub.get_subscription_count() and self.node.count_publishers(
+                contract.TOPICS['pack_feedback'].name
+            ):
+                self.started = True
+                self.wall_start = self.last_progress = time.monotonic()
+                demand = self.loop.start()
+                if demand is None:
+                    self._finish()
+                else:
+                    self.pub['pack_current_demand'].publish(demand)
+            return
+        if not self.paused and time.monotonic() - self.last_progress > self.p['reply_timeout_s']:
+            self._finish(
+                f'bridge lost: no reply to the demand at {self.loop.LI[0] / 1e9:.3f} s sim '
+                f'time within {self.p["reply_timeout_s"]} s',
+                failed=True,
+            )
+
+    # -- asap ------------------------------------------------------------------------------------
+    def _run_asap(self, executor) -> None:
+        self.started = True
+        self.wall_start = time.monotonic()
+        chunk = self.telemetry_every
+        while not self.done.is_set():
+            executor.spin_once(timeout_sec=0.0)
+            if self.paused:
+                executor.spin_once(timeout_sec=0.05)
+                continue
+            if self.loop.finished or self.loop.advance(chunk) is None:
+                self._finish()
+                break
+            self._after_period()
+
+    # -- realtime --------------------------------------------------------------------------------
+    def _run_realtime(self) -> None:
+        from .realtime import DeadlineLoop, OverrunPolicy, release_realtime, request_realtime
+
+        p = self.p
+        if p['realtime_priority'] > 0:
+            self.rt_got = request_realtime(
+                priority=p['realtime_priority'], cpu=p['realtime_cpu'] if p['realtime_cpu'] >= 0 else None
+            )
+        self.log.info(f'realtime scheduling: {self.rt_got or "not requested"}')
+        policy = OverrunPolicy(
+            p['overrun_policy'],
+            p['max_consecutive_overruns'],
+            int(p['trip_lateness_ms'] * 1e6),
+            int(p['grace_s'] * 1e9),
+        )
+        loop = self.rt_loop = DeadlineLoop(self.loop.period_ns)
+        self.started = True
+        self.wall_start = time.monotonic()
+        try:
+            while not self.done.is_set():
+                tick = loop.wait_next()
+                action = policy.decide(tick, loop)
+                if action == 'trip':
+                    self._finish(f'overrun trip: {policy.tripped_reason}', failed=True)
+                    break
+                if self.paused or action == 'hold':
+                    pending = self.loop.pending_demand()
+                    if self.hail and pending is not None:
+                        current = 0.0 if self.paused else pending.current_a
+                        held = r.PackCurrentDemand(pending.stamp_ns, current, pending.twin_voltage_v)
+                        self.pub['pack_current_demand'].publish(held)
+                    continue
+                if self.hail:
+                    demand, fresh = self.loop.realtime_step(self.latest_fb)
+                    if not fresh:
+                        self.missed_exchanges += 1
+                    if demand is not None:
+                        self.pub['pack_current_demand'].publish(demand)
+                elif self.loop.advance(1) is None:
+                    demand = None
+                else:
+                    demand = True
+                if self.loop.finished or demand is None:
+                    self._finish()
+                    break
+                self._after_period()
+        finally:
+            if self.rt_got:
+                release_realtime()
+
+    # -- services and diagnostics ----------------------------------------------------------------
+    def _srv_snapshot(self, req, resp):
+        if self.store is None:
+            resp.success, resp.message = False, 'no snapshot_dir configured'
+        else:
+            resp.success, resp.message = True, self._snapshot('request')
+        return resp
+
+    def _srv_pause(self, req, resp):
+        was = self.paused
+        self.paused = bool(req.data)
+        if was and not self.paused:
+            self.last_progress = time.monotonic()
+            if self.held_fb is not None and self.timing == 'lockstep':
+                fb, self.held_fb = self.held_fb, None
+                self._lockstep_step(fb)
+        resp.success = True
+        resp.message = f'{"paused" if self.paused else "running"} at {self.loop.plant.t:.3f} s sim time'
+        return resp
+
+    def _srv_stop(self, req, resp):
+        resp.success, resp.message = True, f'stopping at {self.loop.plant.t:.3f} s sim time'
+        self._finish('stopped on request')
+        return resp
+
+    def _publish_diagnostics(self) -> None:
+        loop = self.loop
+        values = [
+            ('mode', self.p['mode']),
+            ('timing', self.timing),
+            ('period', str(loop.period)),
+            ('sim_time_s', f'{loop.plant.t:.6f}'),
+            ('soc', f'{loop.plant.soc:.6f}'),
+            ('paused', str(self.paused)),
+            ('missed_exchanges', str(self.missed_exchanges)),
+            ('duplicates', str(int(loop.LI[1]))),
+        ]
+        if self.wall_start:
+            values.append(('wall_s', f'{time.monotonic() - self.wall_start:.3f}'))
+        if self.rt_loop is not None:
+            values += [
+                (k, f'{v:.3f}' if isinstance(v, float) else str(v)) for k, v in self.rt_loop.stats().items()
+            ]
+            values.append(('scheduler', str(self.rt_got.get('scheduler', 'default'))))
+        level = r.Level.OK if not self.missed_exchanges else r.Level.WARN
+        entry = r.StatusEntry(
+            level, f'{contract.SIM_NODE}: loop', loop.finish_text, self.rt.trial.name, tuple(values)
+        )
+        self.pub['diagnostics'].publish(r.DiagnosticsReport(loop.stamp_ns, (entry,)))
+
+    # -- main ------------------------------------------------------------------------------------
+    def spin(self) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+
+        executor = SingleThreadedExecutor()
+        executor.add_node(self.node)
+        if self.timing == 'asap':
+            self._run_asap(executor)
+        elif self.timing == 'lockstep':
+            self.node.create_timer(0.05, self._lockstep_watch)
+            while not self.done.is_set():
+                executor.spin_once(timeout_sec=0.1)
+        else:
+            # the executor (callbacks, services) on a helper thread; the deadline loop on this one
+            t = threading.Thread(target=self._spin_executor, args=(executor,), daemon=True)
+            t.start()
+            self._run_realtime()
+        # let the last messages reach their readers before the participant disappears
+        from rclpy.duration import Duration
+
+        for pub in self.pub.values():
+            pub.publisher.wait_for_all_acked(Duration(seconds=2.0))
+
+    def _spin_executor(self, executor) -> None:
+        while not self.done.is_set():
+            try:
+                executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - the context is shutting down
+                return
+
+
+def main(argv=None) -> int:
+    _, full = parse_node_args('sim_node', __doc__.split('\n')[0], PARAMETERS, argv)
+    rclpy = init(full)
+    sim = None
+    code = EXIT_FAILED
+    try:
+        sim = SimNode(rclpy)
+        sim.spin()
+        code = sim.exit_code
+    except shutdown_exceptions():
+        if sim is not None and not sim.done.is_set():
+            sim._finish('interrupted (SIGINT/SIGTERM)')
+        code = EXIT_OK if sim is None else sim.exit_code
+    except Exception as e:  # a bad trial, parameter or snapshot: say which, exit non-zero
+        print(f'hail_sim: {type(e).__name__}: {e}', file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if sim is not None:
+            sim.node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

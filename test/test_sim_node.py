@@ -1,0 +1,148 @@
+"""The sim node as a process: pure asap runs, lockstep against a bridge peer, services, resume."""
+
+import json
+
+import numpy as np
+import pytest
+from harness import python_module, spin_until
+
+from hail_msgs_py import records as r
+from hail_msgs_py.ros import RecordPublisher, create_record_subscription
+from hail_sim.config import load_trial
+from hail_sim.plant import Plant
+from hail_sim.sim_loop import SimLoop
+
+TRIAL = 'uuv_lwv_3kt_demo'
+
+
+def sim_node(node_process, *params, name='sim_node'):
+    args = ['--ros-args', '-p', f'trial:={TRIAL}', '-p', 'fidelity:=averaged']
+    for p in params:
+        args += ['-p', p]
+    return node_process(python_module('hail_sim.sim_node', *args), name=name)
+
+
+def result_of(proc, timeout=120):
+    m = proc.wait_for_output(r'^HAIL_SIM_RESULT (.*)$', timeout=timeout)
+    return json.loads(m.group(1))
+
+
+class BridgePeer:
+    """Answers each demand like an ideal bench (the pack is the twin), over real DDS."""
+
+    def __init__(self, node, voltage_scale=1.0):
+        self.node = node
+        self.scale = voltage_scale
+        self.pub = RecordPublisher(node, 'pack_feedback')
+        self.demands = []
+        self.answering = True
+        create_record_subscription(node, 'pack_current_demand', self._on_demand)
+
+    def _on_demand(self, d):
+        self.demands.append(d)
+        if self.answering:
+            self.pub.publish(r.PackFeedback(d.stamp_ns, self.scale * d.twin_voltage_v, d.current_a, 25.0))
+
+
+def reference_loop(duration, scale=1.0):
+    """The same lockstep run in-process, with the wire's float32 rounding of the voltage."""
+    loop = SimLoop(Plant(load_trial(TRIAL), 'averaged'), hail=True, duration_s=duration)
+    d = loop.start()
+    while d is not None:
+        v = float(np.float32(scale * float(np.float32(d.twin_voltage_v))))
+        d = loop.on_feedback(r.PackFeedback(d.stamp_ns, v, d.current_a, 25.0))
+    return loop
+
+
+def test_pure_asap_run_publishes_telemetry_and_matches_the_plant(rclpy_node, node_process):
+    states, clocks = [], []
+    create_record_subscription(rclpy_node, 'sim_pack_state', states.append)
+    create_record_subscription(rclpy_node, 'clock', clocks.append)
+    proc = sim_node(node_process, 'duration_s:=20.0')
+    res = result_of(proc)
+    assert proc.wait_exit(30) == 0
+    assert res['reason'] == 'mission duration reached' and res['periods'] == 2000
+    # asap telemetry comes in bursts far above real time: a reader keeps the newest (KEEP_LAST)
+    spin_until(rclpy_node, lambda: states and states[-1].stamp_ns == 20_000_000_000, 20, 'the last sample')
+    ref = SimLoop(Plant(load_trial(TRIAL), 'averaged'), hail=False, duration_s=20.0)
+    while ref.advance(100) is not None:
+        pass
+    assert res['battery_j'] == ref.energies()['battery_j']  # the same kernel, bit for bit
+    assert states[-1].soc == pytest.approx(ref.plant.soc, abs=1e-6)
+    stamps = np.array([s.stamp_ns for s in states])
+    assert np.all(np.diff(stamps) > 0) and np.all(stamps % 20_000_000 == 0)  # 50 Hz in sim time
+    assert clocks and clocks[-1].stamp_ns == 20_000_000_000
+    assert 0.85 > states[-1].soc > 0.84 and 25 < states[-1].voltage_v < 30
+
+
+def test_lockstep_with_a_bridge_peer_is_deterministic(rclpy_node, node_process):
+    bridge = BridgePeer(rclpy_node, voltage_scale=0.97)
+    proc = sim_node(node_process, 'mode:=hail', 'duration_s:=10.0')
+    spin_until(rclpy_node, lambda: proc.poll() is not None, 120, 'the lockstep run to end')
+    res = result_of(proc, 5)
+    assert res['exit_code'] == 0 and res['periods'] == 1000
+    assert [d.stamp_ns for d in bridge.demands] == [j * 10_000_000 for j in range(1000)]
+    ref = reference_loop(10.0, scale=0.97)
+    assert res['hail_j'] == pytest.approx(ref.energies()['hail_j'], rel=1e-12)
+    assert res['charge_c'] == ref.energies()['charge_c']  # bit-identical: lockstep is deterministic
+    # a 3 % low pack voltage makes the plant draw about 3 % more charge than the twin alone
+    assert res['hail_j'] < res['twin_j'] * 0.975
+
+
+def test_lockstep_ends_when_the_bridge_is_lost(rclpy_node, node_process):
+    bridge = BridgePeer(rclpy_node)
+    proc = sim_node(node_process, 'mode:=hail', 'reply_timeout_s:=1.0')
+    spin_until(rclpy_node, lambda: len(bridge.demands) >= 50, 60, 'the loop to run')
+    bridge.answering = False
+    spin_until(rclpy_node, lambda: proc.poll() is not None, 30, 'the sim to give up')
+    res = result_of(proc, 5)
+    assert proc.poll() == 3 and 'bridge lost' in res['reason']
+
+
+def test_services_pause_snapshot_stop_and_resume_bit_identical(rclpy_node, node_process, tmp_path):
+    from std_srvs.srv import SetBool, Trigger
+    bridge = BridgePeer(rclpy_node)
+    snaps = tmp_path / 'snaps'
+    proc = sim_node(node_process, 'mode:=hail', 'duration_s:=8.0', f'snapshot_dir:={snaps}')
+    cli = {k: rclpy_node.create_client(t, f'/hail/sim/{k}')
+           for k, t in (('pause', SetBool), ('snapshot', Trigger), ('stop', Trigger))}
+
+    def call(key, req):
+        assert cli[key].wait_for_service(timeout_sec=20)
+        fut = cli[key].call_async(req)
+        spin_until(rclpy_node, fut.done, 20, f'{key} reply')
+        return fut.result()
+
+    spin_until(rclpy_node, lambda: len(bridge.demands) >= 100, 60, 'the loop to run')
+    assert call('pause', SetBool.Request(data=True)).success
+    n_paused = len(bridge.demands)
+    snap = call('snapshot', Trigger.Request())
+    assert snap.success and snap.message.endswith('.npz')
+    assert len(bridge.demands) <= n_paused + 1  # paused: the loop does not advance
+    assert call('pause', SetBool.Request(data=False)).success
+    spin_until(rclpy_node, lambda: len(bridge.demands) >= n_paused + 100, 60, 'the loop to resume')
+    stop = call('stop', Trigger.Request())
+    assert stop.success
+    spin_until(rclpy_node, lambda: proc.poll() is not None, 30, 'the sim to stop')
+    first = result_of(proc, 5)
+    assert proc.poll() == 0 and first['reason'] == 'stopped on request'
+    assert first['periods'] < 800
+    # restart from the last snapshot (the final one the stop wrote) and finish the trial
+    proc2 = sim_node(node_process, 'mode:=hail', 'duration_s:=8.0', f'snapshot_dir:={snaps}',
+                     'resume_from:=latest', name='sim_node_resumed')
+    spin_until(rclpy_node, lambda: proc2.poll() is not None, 120, 'the resumed run to end')
+    second = result_of(proc2, 5)
+    assert second['exit_code'] == 0 and second['periods'] == 800 and second['resumed_from']
+    ref = reference_loop(8.0)
+    assert second['charge_c'] == ref.energies()['charge_c']  # the interrupted trial ends bit-identical
+    assert second['soc'] == ref.plant.soc
+
+
+def test_bad_parameters_are_named(node_process):
+    proc = node_process(python_module('hail_sim.sim_node', '--ros-args', '-p', 'trial:=no_such_trial'))
+    assert proc.wait_exit(60) == 2
+    assert 'no_such_trial' in proc.output()
+    proc = node_process(python_module('hail_sim.sim_node', '--ros-args', '-p', f'trial:={TRIAL}',
+                                      '-p', 'mode:=pure', '-p', 'timing:=lockstep'))
+    assert proc.wait_exit(60) == 2
+    assert "timing 'lockstep' is not valid in pure mode" in proc.output()
