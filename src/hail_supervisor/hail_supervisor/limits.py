@@ -1,0 +1,208 @@
+"""Limit checks of a trial, without ROS: SOC window, test-pack cell voltage, temperature, bridge
+trips, stale data and lost nodes. Each check yields events with a configured action.
+
+Faults latch: a limit that fired does not fire again (one event, one action). Voltage and
+temperature faults are debounced over `debounce_samples` consecutive raw (unfiltered) samples, so a
+single ADC spike cannot stop a 12 h trial but a real excursion stops it within a few samples.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from hail_msgs_py import records as r
+from hail_sim.units import Q
+
+
+class Action(str, enum.Enum):
+    WARN = 'warn'  # an event, nothing else
+    END_TRIAL = 'end_trial'  # the normal end: the shutdown sequence, trial complete
+    SAFE_STOP = 'safe_stop'  # a fault: the shutdown sequence, trial failed
+    RESTART = 'restart'  # a lost sim: restart it from the latest snapshot (the trial runner does)
+
+
+class ActionsConfig(BaseModel):
+    model_config = ConfigDict(extra='forbid', frozen=True)
+    soc: Action = Action.END_TRIAL
+    cell_voltage: Action = Action.SAFE_STOP
+    temperature: Action = Action.SAFE_STOP
+    bridge_trip: Action = Action.SAFE_STOP
+    stale: Action = Action.WARN
+    lost_sim: Action = Action.RESTART
+    lost_bridge: Action = Action.SAFE_STOP
+
+
+class LimitsConfig(BaseModel):
+    """The trial's `limits` section (every key optional; defaults are the seed's)."""
+
+    model_config = ConfigDict(extra='forbid', frozen=True)
+    soc_start: float = Field(0.85, gt=0.0, le=1.0)
+    soc_start_tolerance: float = Field(0.02, ge=0.0, le=1.0)
+    soc_stop: float = Field(0.20, ge=0.0, lt=1.0)
+    test_pack_cells: int = Field(5, ge=1, le=1000)
+    cell_voltage_min: Q('V') = Field(3.0, gt=0.0)
+    cell_voltage_max: Q('V') = Field(4.2, gt=0.0)
+    temperature_warn: Q('degC') = 40.0
+    temperature_max: Q('degC') = 45.0
+    debounce_samples: int = Field(3, ge=1, le=1000)
+    stale_after: Q('s') = Field(2.0, gt=0.0)
+    lost_after: Q('s') = Field(5.0, gt=0.0)
+    actions: ActionsConfig = ActionsConfig()
+
+    def model_post_init(self, _ctx) -> None:
+        if self.cell_voltage_min >= self.cell_voltage_max:
+            raise ValueError('limits.cell_voltage_min must be below limits.cell_voltage_max')
+        if self.temperature_warn > self.temperature_max:
+            raise ValueError('limits.temperature_warn must not exceed limits.temperature_max')
+        if self.stale_after >= self.lost_after:
+            raise ValueError('limits.stale_after must be shorter than limits.lost_after')
+        if self.soc_stop >= self.soc_start:
+            raise ValueError('limits.soc_stop must be below limits.soc_start')
+
+
+@dataclass(frozen=True)
+class LimitEvent:
+    kind: str  # soc, soc_start, cell_voltage, temperature, temperature_warn, bridge_trip, stale_*, lost_*
+    level: r.Level
+    action: Action
+    message: str
+    values: tuple[tuple[str, str], ...] = ()
+
+    def to_status(self) -> r.StatusEntry:
+        return r.StatusEntry(self.level, f'limit.{self.kind}', self.message, 'hail_supervisor',
+                             self.values + (('action', self.action.value),))
+
+
+@dataclass
+class _Debounce:
+    n: int
+    count: int = 0
+
+    def hit(self, over: bool) -> bool:
+        self.count = self.count + 1 if over else 0
+        return self.count >= self.n
+
+
+@dataclass
+class LimitMonitor:
+    cfg: LimitsConfig
+    watched: tuple[str, ...] = ('sim', 'bridge')  # sources whose silence matters
+    latched: set[str] = field(default_factory=set)
+    last_seen: dict[str, float] = field(default_factory=dict)
+    started: dict[str, bool] = field(default_factory=dict)
+
+    def __post_init__(self):
+        self._v_low = _Debounce(self.cfg.debounce_samples)
+        self._v_high = _Debounce(self.cfg.debounce_samples)
+        self._t_high = _Debounce(self.cfg.debounce_samples)
+        self._t_warned = False
+        self._soc_checked = False
+
+    def _fire(self, kind: str, level: r.Level, action: Action, message: str, **values) -> list[LimitEvent]:
+        if kind in self.latched:
+            return []
+        self.latched.add(kind)
+        vals = tuple((k, f'{v:.6g}' if isinstance(v, float) else str(v)) for k, v in values.items())
+        return [LimitEvent(kind, level, action, message, vals)]
+
+    def _fault_level(self, action: Action) -> r.Level:
+        return r.Level.OK if action == Action.END_TRIAL else (
+            r.Level.WARN if action == Action.WARN else r.Level.ERROR)
+
+    def heartbeat(self, source: str, now: float) -> list[LimitEvent]:
+        self.last_seen[source] = now
+        self.started[source] = True
+        ev = []
+        if f'stale_{source}' in self.latched and f'lost_{source}' not in self.latched:
+            self.latched.discard(f'stale_{source}')  # fresh again: re-arm the warning
+        return ev
+
+    def on_sim_pack(self, s: r.PackState, now: float) -> list[LimitEvent]:
+        ev = self.heartbeat('sim', now)
+        c = self.cfg
+        if not self._soc_checked:
+            self._soc_checked = True
+            if abs(s.soc - c.soc_start) > c.soc_start_tolerance:
+                ev += self._fire('soc_start', r.Level.WARN, Action.WARN,
+                                 f'trial starts at SOC {s.soc:.4f}, not {c.soc_start:g} '
+                                 f'(+/-{c.soc_start_tolerance:g})', soc=s.soc, expected=c.soc_start)
+        if s.soc <= c.soc_stop:
+            a = c.actions.soc
+            ev += self._fire('soc', self._fault_level(a), a,
+                             f'SOC {s.soc:.4f} reached the stop at {c.soc_stop:g}',
+                             soc=s.soc, limit=c.soc_stop)
+        return ev
+
+    def on_test_pack(self, s: r.PackState, now: float) -> list[LimitEvent]:
+        ev = self.heartbeat('bridge', now)
+        c = self.cfg
+        if s.cell_voltages_v:
+            lo, hi = min(s.cell_voltages_v), max(s.cell_voltages_v)
+        else:
+            lo = hi = s.voltage_v / c.test_pack_cells
+        if not math.isfinite(lo):
+            return ev
+        a = c.actions.cell_voltage
+        if self._v_low.hit(lo < c.cell_voltage_min):
+            ev += self._fire('cell_voltage', self._fault_level(a), a,
+                             f'test-pack cell voltage {lo:.3f} V below {c.cell_voltage_min:g} V '
+                             f'for {c.debounce_samples} samples', cell_voltage=lo, limit=c.cell_voltage_min)
+        if self._v_high.hit(hi > c.cell_voltage_max):
+            ev += self._fire('cell_voltage', self._fault_level(a), a,
+                             f'test-pack cell voltage {hi:.3f} V above {c.cell_voltage_max:g} V '
+                             f'for {c.debounce_samples} samples', cell_voltage=hi, limit=c.cell_voltage_max)
+        return ev
+
+    def on_temperature(self, t: r.TemperatureReading, now: float) -> list[LimitEvent]:
+        ev = self.heartbeat('bridge', now)
+        c = self.cfg
+        if t.temperature_c > c.temperature_warn and not self._t_warned:
+            self._t_warned = True
+            ev.append(LimitEvent('temperature_warn', r.Level.WARN, Action.WARN,
+                                 f'test pack at {t.temperature_c:.1f} C, above the warning level '
+                                 f'{c.temperature_warn:g} C', (('temperature_c', f'{t.temperature_c:.3f}'),)))
+        elif t.temperature_c < c.temperature_warn - 1.0:
+            self._t_warned = False
+        a = c.actions.temperature
+        if self._t_high.hit(t.temperature_c > c.temperature_max):
+            ev += self._fire('temperature', self._fault_level(a), a,
+                             f'test pack at {t.temperature_c:.1f} C, above {c.temperature_max:g} C',
+                             temperature_c=t.temperature_c, limit=c.temperature_max)
+        return ev
+
+    def on_feedback(self, fb: r.PackFeedback, now: float) -> list[LimitEvent]:
+        ev = self.heartbeat('bridge', now)
+        if fb.health != r.PackHealth.GOOD or not fb.load_on:
+            a = self.cfg.actions.bridge_trip
+            ev += self._fire('bridge_trip', self._fault_level(a), a,
+                             f'the bridge reports {fb.health.name} with the load '
+                             f'{"on" if fb.load_on else "off"}', health=fb.health.name)
+        return ev
+
+    def check_silence(self, now: float) -> list[LimitEvent]:
+        """Stale and lost sources (only once a source has been heard from)."""
+        ev = []
+        c = self.cfg
+        for src in self.watched:
+            if not self.started.get(src):
+                continue
+            quiet = now - self.last_seen[src]
+            if quiet > c.lost_after:
+                a = c.actions.lost_sim if src == 'sim' else c.actions.lost_bridge
+                ev += self._fire(f'lost_{src}', self._fault_level(a), a,
+                                 f'no data from the {src} for {quiet:.1f} s (lost after {c.lost_after:g} s)',
+                                 silent_s=quiet)
+            elif quiet > c.stale_after:
+                ev += self._fire(f'stale_{src}', r.Level.WARN, c.actions.stale,
+                                 f'no data from the {src} for {quiet:.1f} s', silent_s=quiet)
+        return ev
+
+    def rearm(self, kind: str) -> None:
+        """After a restart: a lost source may be lost again."""
+        self.latched.discard(kind)
+        src = kind.removeprefix('lost_')
+        self.started[src] = False
