@@ -1,0 +1,53 @@
+# The seed's bench on the bench emulator (hail-bench): an HP 6060B-style load programmed through
+# its analog input (the accurate path of seed section 3.2), the Kenwood-style supply at 3 A in
+# parallel with the 5-cell test pack, the LM35 on the same DAQ, and the independent 2 s logger.
+# 'emulator:<endpoint>' resources are resolved from the emulator's --ready-file JSON.
+kind: bench
+name: emulated
+description: seed bench (analog-programmed 6060B, supply, LM35, logger) on hail-bench
+test_series: 5
+test_parallel: 1
+load:
+  driver: analog
+  dialect: hp6060b
+  resource: emulator:load
+  timeout_s: 0.5
+  range_a: 6.0            # seed: I_dc_cmd_upperlimit = 2 * I_dc_supply = 6 A
+  protection_a: 6.6
+  undervoltage_v: 15.0    # 3 V per cell (not settable on a 6060B: software limit covers it)
+  analog:
+    daq_resource: emulator:daq
+    ao_channel: 0         # 0-10 V programming input
+    vmon_channel: 0       # voltage monitor, 60 V full scale at 10 V
+    # icmd2vprgm_gain default: 10 / 6 A * 1/1.012 (appendix A)
+    vmon2vpack_gain: 6.054134673328447   # 60/10 * 19.55/19.3742 (appendix A)
+supply:
+  dialect: generic
+  resource: emulator:supply
+  voltage_v: 21.0
+  current_a: 3.0          # seed I_dc_supply
+  ovp_v: 21.5
+temperature:
+  source: analog          # LM35 on the load's DAQ, sampled with Vmon every period
+  channel: 2
+  trip_c: 45.0
+  warn_c: 40.0
+  debounce: 3
+logger:
+  resource: emulator:logger
+  period_s: 2.0
+command:
+  min_test_current_a: -3.0   # charging down to -I_supply (load at 0 A)
+  max_test_current_a: 3.0    # load at 6 A
+  slew_a_per_s: 2000.0
+  quantum_a: 0.0             # 0.02 reproduces the seed's 20 mA steps
+limits:
+  fault_low_v: 15.0          # V_batt_undervolt
+  warn_low_v: 15.5
+  warn_high_v: 20.8
+  fault_high_v: 21.0         # V_batt_overvolt
+  debounce: 5
+median_window: 15
+watchdog_periods: 50
+io_period_s: 0.001
+emulator_control: emulator:control

@@ -1,0 +1,1 @@
+"""Bridge cores: plain Python, no rclpy (scaling, command clamp, filters, thermal, watchdog)."""
