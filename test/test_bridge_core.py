@@ -212,6 +212,16 @@ def test_core_scpi_bench_and_watchdog(core, emu):
     assert run(core, 1)[0].load_on is False                # no I/O after a trip
 
 
+def test_watchdog_first_command_timeout(core, emu):
+    core.s.first_command_timeout_s = 0.0
+    core.configure()
+    core.activate()
+    assert emu.load_state()[0] is True
+    trip = core.check_watchdog()
+    assert trip.health == WATCHDOG and 'no first command within 0 s' in trip.reason
+    assert emu.load_state()[0] is False
+
+
 @pytest.mark.parametrize('fault,health,match', [
     ('EMUL:FAULT:OTEMP 46', OVERHEAT, 'at or above the 45 C trip'),
     ('EMUL:FAULT:OVOLT 3.0', OVERVOLTAGE, 'above the 21 V limit'),

@@ -107,6 +107,7 @@ class CoreSettings:
     current_debounce: int = 50
     stuck_periods: int = 200
     lockstep: bool = False
+    first_command_timeout_s: float = 30.0
 
     @classmethod
     def from_bench(cls, bench, lockstep: bool = False) -> 'CoreSettings':
@@ -154,6 +155,7 @@ class BridgeCore:
         self.temperature_c = math.nan
         self._last_stamp: int | None = None
         self.logger_count = 0
+        self._first_deadline_ns = 0
         self.has_temperature = inst.temperature is not None or inst.temp_from_extra is not None
 
     def _build_chain(self) -> None:
@@ -205,12 +207,15 @@ class BridgeCore:
             if self.state != 'inactive':
                 raise RuntimeError(f'activate from state {self.state!r}')
             try:
-                if self.inst.supply is not None:
-                    self.inst.supply.set_output(True)
-                self.inst.load.set_current(0.0)
+                # test-pack current 0: the load takes exactly what the supply will give
+                self.inst.load.set_current(self.command.load_command(0.0))
                 self.inst.load.set_input(True)
                 if not self.inst.load.input_state():
                     raise InstrumentError(f'{self.inst.load.name}: input did not turn on')
+                if self.inst.supply is not None:
+                    self.inst.supply.set_output(True)
+                    if not self.inst.supply.output_state():
+                        raise InstrumentError('supply: output did not turn on')
             except InstrumentError as exc:
                 problems = self.safe_state()
                 self._event(f'activate failed: {exc}; safe state problems: {problems}')
@@ -218,7 +223,10 @@ class BridgeCore:
             self.command.reset(0.0)
             self.median.reset()
             self.plaus.reset()
-            self.watchdog.arm(self.clock_ns())
+            # the watchdog runs from the first command; until then a longer start timeout
+            self.watchdog.last_ns = None
+            self.watchdog.expired = False
+            self._first_deadline_ns = self.clock_ns() + int(self.s.first_command_timeout_s * 1e9)
             self._last_stamp = None
             self.state = 'active'
             self._event('active: load input on')
@@ -347,9 +355,14 @@ class BridgeCore:
         """Call every I/O period (a timer): trips when no command came for N periods."""
         now = self.clock_ns()
         with self.lock:
-            if self.state == 'active' and self.watchdog.check(now):
+            if self.state != 'active':
+                return None
+            if self.watchdog.check(now):
                 return self._trip(WATCHDOG, f'no command for {self.watchdog.periods} I/O periods '
                                             f'({self.watchdog.timeout_ns / 1e6:g} ms)')
+            if self.watchdog.last_ns is None and now > self._first_deadline_ns:
+                return self._trip(WATCHDOG, f'no first command within '
+                                            f'{self.s.first_command_timeout_s:g} s of activation')
         return None
 
     def poll_health(self) -> Trip | None:

@@ -39,8 +39,9 @@ class Imperfections:
     adc_noise_v: float = 0.0         # gaussian sigma at the DAQ input (volts at the ADC)
     spike_prob: float = 0.0          # per ADC sample
     spike_v: float = 0.0             # spike amplitude at the ADC (uniform +/-)
-    analog_prog_gain: float = 1.0    # load programming input: I = V/10 * range * gain
-    vmon_gain: float = 1.0           # monitor: V_mon = V/6 * gain  (60 V full scale at 10 V)
+    # the seed load's analog transfer (what appendix A's trims calibrate out), in both presets:
+    analog_prog_gain: float = 1.012            # programming input: I = V/10 * range * gain
+    vmon_gain: float = 19.3742 / 19.55         # monitor: V_mon = V/6 * gain (60 V at 10 V)
 
     @classmethod
     def ideal(cls) -> 'Imperfections':
@@ -53,8 +54,7 @@ class Imperfections:
         return cls(cmd_gain=u(SEED_CMD_GAIN_MAX), cmd_offset_a=u(0.01), quantum_a=0.02,
                    v_gain=u(SEED_READBACK_GAIN_MAX), v_offset_v=u(SEED_READBACK_OFFSET_MAX_V),
                    i_gain=u(0.002), i_offset_a=u(0.005), readback_noise_v=0.002,
-                   adc_noise_v=0.002, spike_prob=0.01, spike_v=0.5,
-                   analog_prog_gain=1.012, vmon_gain=19.3742 / 19.55)
+                   adc_noise_v=0.002, spike_prob=0.01, spike_v=0.5)
 
 
 @dataclass

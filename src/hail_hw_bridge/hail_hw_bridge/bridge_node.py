@@ -1,0 +1,331 @@
+"""hail_bridge: the hardware bridge as a ROS 2 lifecycle node (a thin adapter over BridgeCore).
+
+    ros2 run hail_hw_bridge bridge --ros-args -p bench:=emulated -p trial:=uuv_lwv_3kt_demo \\
+        -p emulator_endpoints:=/tmp/bench.json -p auto_start:=true
+    python -m hail_hw_bridge.bridge_node --ros-args --params-file bridge.yaml
+
+Lifecycle: configure opens the instruments, drives them to zero, writes and reads back the
+limits; activate turns the load input (and the supply) on; deactivate, cleanup, shutdown and
+error go to the safe state. Subscribes to /hail/sim/pack_current_demand and answers each demand
+on /hail/bridge/pack_feedback (same stamp); publishes the raw test pack, the temperature, the
+independent logger and /diagnostics. Whatever way it exits (exception, SIGINT, SIGTERM, a lost
+sim through the command watchdog) the instruments are left off; the last line it prints is
+``HAIL_BRIDGE_EXIT {json}``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+import traceback
+
+from hail_msgs_py import contract
+from hail_msgs_py import records as r
+from hail_msgs_py.ros import (RecordPublisher, create_record_subscription, init, parse_node_args,
+                              shutdown_exceptions)
+
+PARAMETERS = {
+    'bench': 'bench name (config/benches) or YAML path (default: emulated)',
+    'emulator_endpoints': "hail-bench --ready-file JSON, for 'emulator:' resources ('' = none)",
+    'trial': 'trial name/path: the simulated pack n x m is read from its vehicle ("" = use '
+             'sim_series/sim_parallel)',
+    'sim_series': 'cells in series in the simulated pack (default 7)',
+    'sim_parallel': 'strings in parallel in the simulated pack (default 111)',
+    'lockstep': 'send the sim time to the emulator before each exchange (default false)',
+    'auto_start': 'configure and activate at start (default false: use the lifecycle services)',
+    'telemetry_rate_hz': 'test pack and temperature rate in sim time (default 50)',
+    'first_command_timeout_s': 'after activation, seconds to wait for the first demand (30)',
+}
+
+
+def _health(v: int) -> r.PackHealth:
+    try:
+        return r.PackHealth(v)
+    except ValueError:
+        return r.PackHealth.UNSPEC_FAILURE
+
+
+class BridgeNode:
+    """Wraps an rclpy LifecycleNode; builds a BridgeCore on configure."""
+
+    def __init__(self):
+        from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+
+        self.TCR = TransitionCallbackReturn
+        outer = self
+
+        class _Node(LifecycleNode):
+            def on_configure(self, state):
+                return outer.on_configure()
+
+            def on_activate(self, state):
+                return outer.on_activate()
+
+            def on_deactivate(self, state):
+                return outer.on_deactivate()
+
+            def on_cleanup(self, state):
+                return outer.on_cleanup()
+
+            def on_shutdown(self, state):
+                return outer.on_shutdown()
+
+            def on_error(self, state):
+                return outer.on_error()
+
+        self.node = node = _Node(contract.BRIDGE_NODE)
+        self._guard_change_state()
+        self.p = {k: node.declare_parameter(k, v).value for k, v in (
+            ('bench', 'emulated'), ('emulator_endpoints', ''), ('trial', ''),
+            ('sim_series', 7), ('sim_parallel', 111), ('lockstep', False),
+            ('auto_start', False), ('telemetry_rate_hz', contract.TELEMETRY_RATE_HZ),
+            ('first_command_timeout_s', 30.0))}
+        self.log = node.get_logger()
+        self.core = None
+        self.bench = None
+        self.pub = {k: RecordPublisher(node, k) for k in (
+            'pack_feedback', 'test_pack_state', 'test_pack_temperature', 'logger_pack_state',
+            'diagnostics')}
+        self.sub = None
+        self.timers = []
+        self.telemetry_ns = int(1e9 / max(float(self.p['telemetry_rate_hz']), 1e-3))
+        self._next_telemetry = 0
+        self._trip_reported = False
+        self.n_demands = 0
+        self.exit_info: dict = {}
+
+    # ------------------------------------------------------------------ guard (rclpy 7.1.6)
+    def _guard_change_state(self) -> None:
+        """An invalid transition request raises inside the executor and kills the process in
+        rclpy 7.1.6: answer it with success=False instead."""
+        srv = getattr(self.node, '_service_change_state', None)
+        if srv is None:
+            return
+        orig = srv.callback
+        log = self.node.get_logger()
+
+        def guarded(req, resp):
+            try:
+                return orig(req, resp)
+            except Exception as exc:  # noqa: BLE001
+                log.error(f'refused lifecycle transition id={req.transition.id} '
+                          f'label={req.transition.label!r}: {exc}')
+                resp.success = False
+                return resp
+        srv.callback = guarded
+
+    # ------------------------------------------------------------------ transitions
+    def _scaling(self):
+        from .core.scaling import PackScaling
+
+        n, m = int(self.p['sim_series']), int(self.p['sim_parallel'])
+        if self.p['trial']:
+            from hail_sim.config import load_trial
+            pack = load_trial(self.p['trial']).vehicle.pack
+            n, m = pack.n_series, pack.m_parallel
+        return PackScaling(n, m, self.bench.test_series, self.bench.test_parallel)
+
+    def on_configure(self):
+        from .config import load_bench, read_endpoints
+        from .core.bridge_core import BridgeCore, CoreSettings
+        from .core.build import build_instruments
+
+        try:
+            self.bench = load_bench(self.p['bench'])
+            endpoints = read_endpoints(self.p['emulator_endpoints'])
+            settings = CoreSettings.from_bench(self.bench, lockstep=bool(self.p['lockstep']))
+            settings.first_command_timeout_s = float(self.p['first_command_timeout_s'])
+            inst = build_instruments(self.bench, endpoints, lockstep=bool(self.p['lockstep']))
+            self.core = BridgeCore(settings, self._scaling(), inst)
+            self.core.configure()
+        except Exception as exc:  # noqa: BLE001 - any failure: instruments off, FAILURE
+            self.log.error(f'configure failed: {exc}')
+            self._emit('HAIL_BRIDGE_CONFIGURE_FAILED', {'error': str(exc)})
+            if self.core is not None:
+                self.core.shutdown()
+                self.core = None
+            return self.TCR.FAILURE
+        self._emit('HAIL_BRIDGE_CONFIGURED', {'idn': self.core.idn, 'readback':
+                                              self.core.readback,
+                                              'scaling': vars(self.core.scaling)})
+        return self.TCR.SUCCESS
+
+    def on_activate(self):
+        try:
+            self.core.activate()
+        except Exception as exc:  # noqa: BLE001
+            self.log.error(f'activate failed: {exc}')
+            return self.TCR.FAILURE
+        n = self.node
+        self._trip_reported = False
+        if self.sub is None:
+            self.sub = create_record_subscription(n, 'pack_current_demand', self._on_demand)
+        wd_period = max(self.core.watchdog.timeout_ns / 5e9, 0.001)
+        self.timers = [n.create_timer(wd_period, self._on_watchdog),
+                       n.create_timer(self.bench.health_poll_s, self._on_health),
+                       n.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, self._on_diagnostics)]
+        if self.bench.logger is not None:
+            self.timers.append(n.create_timer(self.bench.logger.period_s, self._on_logger))
+        self._emit('HAIL_BRIDGE_READY', {'state': self.core.state})
+        return self.TCR.SUCCESS
+
+    def _stop_loop(self) -> None:
+        for t in self.timers:
+            self.node.destroy_timer(t)
+        self.timers = []
+        if self.sub is not None:
+            self.node.destroy_subscription(self.sub)
+            self.sub = None
+
+    def on_deactivate(self):
+        self._stop_loop()
+        if self.core is not None:
+            self.core.deactivate()
+        return self.TCR.SUCCESS
+
+    def on_cleanup(self):
+        self._stop_loop()
+        if self.core is not None:
+            self.core.shutdown()
+            self.core = None
+        return self.TCR.SUCCESS
+
+    def on_shutdown(self):
+        self.exit_safe('lifecycle shutdown')
+        return self.TCR.SUCCESS
+
+    def on_error(self):
+        self._stop_loop()
+        if self.core is not None:
+            self.core.safe_state()
+        return self.TCR.SUCCESS
+
+    # ------------------------------------------------------------------ loop
+    def _on_demand(self, d: r.PackCurrentDemand) -> None:
+        core = self.core
+        if core is None:
+            return
+        self.n_demands += 1
+        s = core.step(d.stamp_ns, d.current_a)
+        health = _health(s.health)
+        self.pub['pack_feedback'].publish(r.PackFeedback(
+            stamp_ns=d.stamp_ns, voltage_v=s.v_sim, current_a=s.i_sim,
+            temperature_c=s.temperature_c, health=health, load_on=s.load_on))
+        if d.stamp_ns >= self._next_telemetry and not math.isnan(s.v_raw):
+            self._next_telemetry = d.stamp_ns + self.telemetry_ns
+            self.pub['test_pack_state'].publish(r.PackState(
+                stamp_ns=d.stamp_ns, source='test_pack', voltage_v=s.v_raw, current_a=s.i_test,
+                soc=math.nan, temperature_c=s.temperature_c, health=health))
+            if not math.isnan(s.temperature_c):
+                self.pub['test_pack_temperature'].publish(r.TemperatureReading(
+                    stamp_ns=d.stamp_ns, temperature_c=s.temperature_c, source='test_pack'))
+        if core.trip is not None:
+            self._report_trip()
+
+    def _on_watchdog(self) -> None:
+        if self.core is not None and self.core.check_watchdog() is not None:
+            self._report_trip()
+
+    def _on_health(self) -> None:
+        if self.core is not None and self.core.poll_health() is not None:
+            self._report_trip()
+
+    def _on_logger(self) -> None:
+        if self.core is None:
+            return
+        for t_s, v, i, temp in self.core.read_logger():
+            self.pub['logger_pack_state'].publish(r.PackState(
+                stamp_ns=int(round(t_s * 1e9)), source='logger', voltage_v=v, current_a=i,
+                soc=math.nan, temperature_c=temp))
+
+    def _diagnostics(self) -> r.DiagnosticsReport:
+        entries = []
+        if self.core is not None:
+            for d in self.core.diagnostics():
+                vals = dict(d['values'])
+                vals['demands'] = str(self.n_demands)
+                entries.append(r.StatusEntry(level=r.Level(d['level']), name=d['name'],
+                                             message=d['message'], hardware_id=self.bench.name,
+                                             values=tuple(vals.items())))
+        return r.DiagnosticsReport(stamp_ns=time.time_ns(), entries=tuple(entries))
+
+    def _on_diagnostics(self) -> None:
+        self.pub['diagnostics'].publish(self._diagnostics())
+
+    def _report_trip(self) -> None:
+        if self._trip_reported or self.core is None or self.core.trip is None:
+            return
+        self._trip_reported = True
+        t = self.core.trip
+        self.log.error(f'TRIP {t.name}: {t.reason}')
+        self._emit('HAIL_BRIDGE_TRIP', {'health': t.name, 'reason': t.reason,
+                                        'safe_state_problems': t.safe_state_problems})
+        self.pub['diagnostics'].publish(self._diagnostics())
+
+    # ------------------------------------------------------------------ exit
+    @staticmethod
+    def _emit(tag: str, data: dict) -> None:
+        print(f'{tag} {json.dumps(data, default=str)}', flush=True)
+
+    def exit_safe(self, why: str) -> dict:
+        """Safe state and close; idempotent, never raises."""
+        if self.exit_info:
+            return self.exit_info
+        problems: list[str] = []
+        try:
+            self._stop_loop()
+        except Exception:  # noqa: BLE001
+            pass
+        if self.core is not None:
+            try:
+                problems = self.core.shutdown()
+            except Exception as exc:  # noqa: BLE001
+                problems = [f'shutdown: {exc}']
+        self.exit_info = {'why': why, 'safe_state_problems': problems, 'demands': self.n_demands,
+                          'trip': (None if self.core is None or self.core.trip is None
+                                   else {'health': self.core.trip.name,
+                                         'reason': self.core.trip.reason})}
+        return self.exit_info
+
+
+def main(argv=None) -> int:
+    _, full = parse_node_args('bridge', __doc__, PARAMETERS, argv)
+    rclpy = init(full)
+    from rclpy.executors import SingleThreadedExecutor
+
+    bridge = None
+    rc = 0
+    why = 'spin returned'
+    try:
+        bridge = BridgeNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(bridge.node)
+        if bridge.p['auto_start']:
+            from rclpy.lifecycle import TransitionCallbackReturn
+            if bridge.node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise RuntimeError('configure failed')
+            if bridge.node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+                raise RuntimeError('activate failed')
+        executor.spin()
+    except shutdown_exceptions() as exc:
+        why = f'signal ({exc.__class__.__name__})'
+    except BaseException as exc:  # noqa: BLE001 - every exit path ends in the safe state
+        why = f'error: {exc.__class__.__name__}: {exc}'
+        traceback.print_exc()
+        rc = 1
+    finally:
+        info = bridge.exit_safe(why) if bridge is not None else {'why': why}
+        BridgeNode._emit('HAIL_BRIDGE_EXIT', info)
+        try:
+            if bridge is not None:
+                bridge.node.destroy_node()
+        except Exception:  # noqa: BLE001
+            pass
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,149 @@
+"""The bridge lifecycle node as a process against the emulator: the demand/feedback loop, the
+lifecycle guard, and every exit path leaving the emulated load's input off."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+
+import pytest
+
+from harness import spin_until, wait_until
+from hail_hw_bridge.emulator.launcher import EmulatorProcess
+from hail_msgs_py import records as r
+from hail_msgs_py.ros import RecordPublisher, create_record_subscription
+
+
+@pytest.fixture
+def emu(tmp_path):
+    ready = tmp_path / 'bench.json'
+    with EmulatorProcess(['--ready-file', str(ready), '--lockstep']) as e:
+        e.ready_file = ready
+        yield e
+
+
+def bridge_args(emu, *extra):
+    return [sys.executable, '-m', 'hail_hw_bridge.bridge_node', '--ros-args',
+            '-p', 'bench:=emulated', '-p', f'emulator_endpoints:={emu.ready_file}',
+            '-p', 'lockstep:=true', '-p', 'sim_series:=7', '-p', 'sim_parallel:=111', *extra]
+
+
+class Sim:
+    """A stand-in for the sim: publishes demands, collects feedback by stamp."""
+
+    def __init__(self, node):
+        self.node = node
+        self.pub = RecordPublisher(node, 'pack_current_demand')
+        self.feedback: dict[int, r.PackFeedback] = {}
+        self.sub = create_record_subscription(node, 'pack_feedback', self._on)
+        self.t_ns = 10**9
+
+    def _on(self, f):
+        self.feedback[f.stamp_ns] = f
+
+    def exchange(self, current_a: float, timeout: float = 10.0) -> r.PackFeedback:
+        stamp = self.t_ns
+        self.t_ns += 1_000_000
+        self.pub.publish(r.PackCurrentDemand(stamp, current_a))
+        return spin_until(self.node, lambda: self.feedback.get(stamp), timeout,
+                          f'feedback for stamp {stamp}')
+
+
+def exit_info(proc) -> dict:
+    m = proc.wait_for_output(r'^HAIL_BRIDGE_EXIT (.*)$', timeout=15)
+    return json.loads(m.group(1))
+
+
+def test_loop_and_sigterm_mid_run_leaves_the_load_off(emu, node_process, rclpy_node):
+    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true'), name='bridge')
+    proc.wait_for_output(r'^HAIL_BRIDGE_READY', timeout=30)
+    assert emu.load_state()[0] is True
+    sim = Sim(rclpy_node)
+    spin_until(rclpy_node, lambda: sim.pub.subscription_count() > 0, 10, 'bridge subscription')
+    fb = None
+    for _ in range(60):
+        fb = sim.exchange(111.0 * 1.5)                     # 1.5 A in the test pack
+    st = emu.pack_state()
+    assert fb.health == r.PackHealth.GOOD and fb.load_on
+    assert st['i_load'] == pytest.approx(1.5 + 3.0, rel=1e-4)     # + the supply's 3 A
+    assert st['i_pack'] == pytest.approx(1.5, abs=1e-3)
+    assert fb.voltage_v == pytest.approx(st['v_term'] * 7 / 5, abs=0.01)   # eq. 2.2
+    assert fb.current_a == pytest.approx(111.0 * 1.5)
+    assert fb.temperature_c == pytest.approx(st['temperature_c'], abs=0.05)
+    assert float(emu.control('EMUL:TIME?')) == pytest.approx((sim.t_ns - 1_000_000) * 1e-9)
+    proc.send_signal(signal.SIGTERM)                     # mid-run, sim still "running"
+    info = exit_info(proc)
+    assert proc.wait_exit(15) == 0
+    assert info['why'].startswith('signal') and info['safe_state_problems'] == []
+    assert emu.load_state()[:3] == (False, 0.0, 0.0)
+    assert emu.control('EMUL:SUPP?').startswith('0,')
+
+
+def test_lost_sim_trips_the_watchdog(emu, node_process, rclpy_node):
+    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true'), name='bridge')
+    proc.wait_for_output(r'^HAIL_BRIDGE_READY', timeout=30)
+    sim = Sim(rclpy_node)
+    spin_until(rclpy_node, lambda: sim.pub.subscription_count() > 0, 10, 'bridge subscription')
+    for _ in range(5):
+        sim.exchange(111.0)
+    # the sim goes silent: 50 periods (50 ms) later the bridge must be in the safe state
+    m = proc.wait_for_output(r'^HAIL_BRIDGE_TRIP (.*)$', timeout=10)
+    trip = json.loads(m.group(1))
+    assert trip['health'] == 'WATCHDOG_TIMER_EXPIRE' and trip['safe_state_problems'] == []
+    assert emu.load_state()[0] is False
+    fb = sim.exchange(111.0)                             # a late demand gets the trip back
+    assert fb.health == r.PackHealth.WATCHDOG_TIMER_EXPIRE and not fb.load_on
+    assert math.isfinite(fb.voltage_v)
+    proc.send_signal(signal.SIGINT)
+    assert exit_info(proc)['trip']['health'] == 'WATCHDOG_TIMER_EXPIRE'
+    assert proc.wait_exit(15) == 0
+
+
+def test_lifecycle_services_and_invalid_transition_guard(emu, node_process, rclpy_node):
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    proc = node_process(bridge_args(emu), name='bridge')
+    change = rclpy_node.create_client(ChangeState, '/hail_bridge/change_state')
+    get = rclpy_node.create_client(GetState, '/hail_bridge/get_state')
+    assert change.wait_for_service(timeout_sec=30) and get.wait_for_service(timeout_sec=10)
+
+    def call(client, req):
+        fut = client.call_async(req)
+        return spin_until(rclpy_node, lambda: fut.done() and fut.result(), 15, 'service reply')
+
+    def transition(tid):
+        return call(change, ChangeState.Request(transition=Transition(id=tid))).success
+
+    def state():
+        return call(get, GetState.Request()).current_state.label
+
+    assert state() == 'unconfigured'
+    assert transition(Transition.TRANSITION_ACTIVATE) is False      # invalid: guarded
+    assert proc.poll() is None and state() == 'unconfigured'
+    assert transition(Transition.TRANSITION_CONFIGURE) is True
+    assert state() == 'inactive' and emu.load_state()[0] is False
+    assert transition(Transition.TRANSITION_ACTIVATE) is True
+    wait_until(lambda: emu.load_state()[0], 5, 'load input on')
+    assert transition(Transition.TRANSITION_DEACTIVATE) is True
+    assert emu.load_state()[0] is False
+    assert transition(Transition.TRANSITION_ACTIVATE) is True
+    assert emu.load_state()[0] is True
+    assert transition(Transition.TRANSITION_ACTIVE_SHUTDOWN) is True
+    assert emu.load_state()[0] is False
+    proc.send_signal(signal.SIGINT)
+    info = exit_info(proc)
+    assert info['why'] == 'lifecycle shutdown' and info['safe_state_problems'] == []
+
+
+def test_configure_failure_is_reported_and_safe(emu, node_process, tmp_path):
+    emu.control('EMUL:FAULT:DROP daq')                   # the DAQ cannot be reached
+    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true'), name='bridge')
+    m = proc.wait_for_output(r'^HAIL_BRIDGE_CONFIGURE_FAILED (.*)$', timeout=30)
+    assert 'refused' in json.loads(m.group(1))['error']
+    info = exit_info(proc)
+    assert 'configure failed' in info['why']
+    assert proc.wait_exit(15) == 1
+    assert emu.load_state()[0] is False
