@@ -6,7 +6,8 @@ ament_setup = runpy.run_path(os.path.join(HERE, '..', '..', 'tools', 'ament_pyth
 
 ament_setup(
     HERE,
-    executables={'recorder': 'hail_supervisor.recorder_node'},
+    executables={'recorder': 'hail_supervisor.recorder_node',
+                 'supervisor': 'hail_supervisor.supervisor_node'},
     console_scripts={},
     install_requires=['rosbags', 'PyYAML', 'numpy', 'matplotlib'],
 )

@@ -160,6 +160,8 @@ SERVICES: dict[str, ServiceSpec] = {s.key: s for s in (
                 'End the trial normally.'),
     ServiceSpec('safe_stop', '/hail/supervisor/safe_stop', 'std_srvs/srv/Trigger', SUPERVISOR_NODE,
                 'Operator safe stop: bridge to the safe state first, then the sim, then the bag.'),
+    ServiceSpec('close_bag', '/hail/recorder/close', 'std_srvs/srv/Trigger', RECORDER_NODE,
+                'Close the bag (the last step of a shutdown) and exit.'),
 )}
 
 

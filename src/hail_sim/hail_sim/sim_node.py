@@ -215,6 +215,13 @@ class SimNode:
             result['timing_stats'] = self.rt_loop.stats()
             result['scheduling'] = self.rt_got
         print('HAIL_SIM_RESULT ' + json.dumps(result), flush=True)
+        # the supervisor ends the trial on this (bridge to safe state, then the bag)
+        entry = r.StatusEntry(r.Level.OK if self.exit_code == EXIT_OK else r.Level.ERROR,
+                              f'{contract.SIM_NODE}: loop', result['reason'], self.rt.trial.name,
+                              (('finished', 'true'), ('exit_code', str(self.exit_code)),
+                               ('sim_time_s', f"{result['sim_time_s']:.6f}"),
+                               ('soc', f"{result['soc']:.6f}")))
+        self.pub['diagnostics'].publish(r.DiagnosticsReport(self.loop.stamp_ns, (entry,)))
         self.log.info(f'finished: {result["reason"]}')
         self.done.set()
 

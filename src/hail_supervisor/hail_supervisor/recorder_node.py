@@ -6,12 +6,15 @@
 Subscribes with the contract's QoS (raw CDR, no decode on the hot path) to every contract topic
 (or the keys in `topics`), stamps each message with the node clock (sim time under
 use_sim_time), and writes segments that close every `segment_s` seconds (see bag.py): a kill
-loses at most the open segment. Counts per topic go to /diagnostics once a second.
+loses at most the open segment. Counts per topic go to /diagnostics once a second. The
+/hail/recorder/close service (the last step of the supervisor's shutdown sequence) closes the bag
+and ends the process, as SIGINT/SIGTERM do.
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from importlib.metadata import PackageNotFoundError, version
 
 import yaml
@@ -107,9 +110,23 @@ def main(argv=None) -> int:
         diag.publish(r.DiagnosticsReport(clock.now().nanoseconds, (entry,)))
 
     node.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, publish_diagnostics)
+    closing = []
+
+    def on_close(req, resp):
+        closing.append(True)
+        resp.success, resp.message = True, f'closing {bag_path}'
+        return resp
+
+    from std_srvs.srv import Trigger
+    node.create_service(Trigger, contract.SERVICES['close_bag'].name, on_close)
     log.info(f'recording {len(keys)} topics to {bag_path} (segments every {segment_s} s)')
     try:
-        rclpy.spin(node)
+        while not closing:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        # drain what is already queued before closing, so the last events are in the bag
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
     except shutdown_exceptions():
         pass
     finally:

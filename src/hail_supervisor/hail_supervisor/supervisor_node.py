@@ -1,0 +1,214 @@
+"""hail_supervisor node: enforces the trial's limits and runs the shutdown sequence.
+
+    ros2 run hail_supervisor supervisor --ros-args -p trial:=uuv_lwv_3kt_demo
+    python -m hail_supervisor.supervisor_node --ros-args -p trial:=my_trial.yaml -p watch:="['sim']"
+
+Checks (hail_supervisor.limits, configured by the trial's `limits` section): SOC window, test-pack
+cell voltage, temperature, bridge trips, stale data and lost nodes; every event goes to
+/hail/supervisor/events (so into the bag) with its action. On end_trial or safe_stop, and when the
+sim reports it finished, it runs the shutdown sequence once: the bridge to its safe state first
+(lifecycle deactivate), then the sim (/hail/sim/stop), then the bag (/hail/recorder/close), each
+step reported as an event, and exits 0 (trial complete) or 3 (trial failed). A lost sim with the
+`restart` action is reported as an event for the trial runner, which owns the processes.
+/hail/supervisor/safe_stop is the operator's safe stop.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+from hail_msgs_py import contract
+from hail_msgs_py import records as r
+from hail_msgs_py.ros import (RecordPublisher, create_record_subscription, init, parse_node_args,
+                              shutdown_exceptions)
+
+from .limits import Action, LimitEvent, LimitMonitor, LimitsConfig
+
+PARAMETERS = {
+    'trial': 'trial name or path whose `limits` section applies ("" = default limits)',
+    'watch': "sources whose silence is a fault (default ['sim', 'bridge']; ['sim'] for pure runs)",
+    'check_period_s': 'wall seconds between silence checks (default 0.1)',
+    'bridge_node': 'the bridge lifecycle node to drive to its safe state ("" = none)',
+    'service_timeout_s': 'wall seconds to wait for each shutdown step (default 5)',
+}
+EXIT_COMPLETE, EXIT_FAILED = 0, 3
+
+
+class Supervisor:
+    def __init__(self, rclpy):
+        from rclpy.callback_groups import ReentrantCallbackGroup
+        from rclpy.node import Node
+        from std_srvs.srv import Trigger
+
+        self.rclpy = rclpy
+        self.node = node = Node(contract.SUPERVISOR_NODE)
+        trial = node.declare_parameter('trial', '').value
+        watch = tuple(node.declare_parameter('watch', ['sim', 'bridge']).value)
+        self.check_period = node.declare_parameter('check_period_s', 0.1).value
+        self.bridge_node = node.declare_parameter('bridge_node', contract.BRIDGE_NODE).value
+        self.timeout = node.declare_parameter('service_timeout_s', 5.0).value
+        cfg = LimitsConfig()
+        if trial:
+            from hail_sim.config import load_trial
+            section = load_trial(trial).trial.section('limits')
+            cfg = LimitsConfig.model_validate(section or {})
+        self.cfg = cfg
+        self.monitor = LimitMonitor(cfg, watched=watch)
+        self.log = node.get_logger()
+        self.events = RecordPublisher(node, 'events')
+        self.group = ReentrantCallbackGroup()
+        self.sequence_started = threading.Event()
+        self.done = threading.Event()
+        self.exit_code = EXIT_COMPLETE
+        now = time.monotonic
+        mon = self.monitor
+        create_record_subscription(node, 'sim_pack_state', lambda s: self._handle(mon.on_sim_pack(s, now())))
+        create_record_subscription(node, 'test_pack_state',
+                                   lambda s: self._handle(self.monitor.on_test_pack(s, now())))
+        create_record_subscription(node, 'test_pack_temperature',
+                                   lambda t: self._handle(self.monitor.on_temperature(t, now())))
+        create_record_subscription(node, 'pack_feedback', lambda f: self._handle(mon.on_feedback(f, now())))
+        create_record_subscription(node, 'diagnostics', self._on_diagnostics)
+        self.sim_finished = False
+        # once the trial is ending, silence is expected: stop checking it
+        node.create_timer(self.check_period, lambda: None if self.sequence_started.is_set()
+                          else self._handle(self.monitor.check_silence(now())))
+        node.create_service(Trigger, contract.SERVICES['safe_stop'].name, self._srv_safe_stop,
+                            callback_group=self.group)
+        self._clients = {}
+        self._event('supervisor.start', r.Level.OK, f'supervising with limits {cfg.model_dump(mode="json")}',
+                    (('watch', ','.join(watch)),))
+
+    # -- events ----------------------------------------------------------------------------------
+    def _event(self, name: str, level: r.Level, message: str, values=()) -> None:
+        stamp = self.node.get_clock().now().nanoseconds
+        self.events.publish(r.DiagnosticsReport(stamp, (r.StatusEntry(level, name, message, 'hail_supervisor',
+                                                                       tuple(values)),)))
+        # rclpy binds a severity to each call site: one call per severity
+        if level >= r.Level.ERROR:
+            self.log.error(f'{name}: {message}')
+        elif level == r.Level.WARN:
+            self.log.warning(f'{name}: {message}')
+        else:
+            self.log.info(f'{name}: {message}')
+
+    def _handle(self, events: list[LimitEvent]) -> None:
+        for e in events:
+            st = e.to_status()
+            self.events.publish(r.DiagnosticsReport(self.node.get_clock().now().nanoseconds, (st,)))
+            self.log.warning(f'{st.name}: {e.message} -> {e.action.value}')
+            if e.action in (Action.END_TRIAL, Action.SAFE_STOP):
+                self._start_sequence(e.message, failed=e.action == Action.SAFE_STOP)
+            elif e.action == Action.RESTART:
+                self.monitor.rearm(e.kind)
+
+    def _on_diagnostics(self, rep: r.DiagnosticsReport) -> None:
+        for e in rep.entries:
+            if e.name == f'{contract.SIM_NODE}: loop' and dict(e.values).get('finished') == 'true':
+                failed = dict(e.values).get('exit_code', '0') != '0'
+                self.sim_finished = True
+                self._event('trial.sim_finished', r.Level.ERROR if failed else r.Level.OK, e.message)
+                self._start_sequence(f'the sim finished: {e.message}', failed=failed)
+
+    def _srv_safe_stop(self, req, resp):
+        resp.success = not self.sequence_started.is_set()
+        resp.message = 'safe stop started' if resp.success else 'a shutdown is already in progress'
+        self._event('operator.safe_stop', r.Level.WARN, 'safe stop requested by the operator')
+        self._start_sequence('operator safe stop', failed=True)
+        return resp
+
+    # -- the shutdown sequence -------------------------------------------------------------------
+    def _start_sequence(self, reason: str, failed: bool) -> None:
+        if self.sequence_started.is_set():
+            return
+        self.sequence_started.set()
+        self.exit_code = EXIT_FAILED if failed else EXIT_COMPLETE
+        threading.Thread(target=self._sequence, args=(reason, failed), daemon=True).start()
+
+    def _call(self, srv_type, name: str, request):
+        """Blocking service call from the sequence thread (the executor completes the future)."""
+        cli = self._clients.get(name)
+        if cli is None:
+            cli = self._clients[name] = self.node.create_client(srv_type, name, callback_group=self.group)
+        if not cli.wait_for_service(timeout_sec=self.timeout):
+            return None, f'{name} not available'
+        fut = cli.call_async(request)
+        deadline = time.monotonic() + self.timeout
+        while not fut.done():
+            if time.monotonic() > deadline:
+                return None, f'{name}: no reply within {self.timeout} s'
+            time.sleep(0.005)
+        return fut.result(), ''
+
+    def _bridge_safe(self) -> tuple[bool, str]:
+        from lifecycle_msgs.msg import State, Transition
+        from lifecycle_msgs.srv import ChangeState, GetState
+        if not self.bridge_node:
+            return True, 'no bridge in this trial'
+        st, err = self._call(GetState, f'/{self.bridge_node}/get_state', GetState.Request())
+        if st is None:
+            return False, f'bridge state unknown ({err})'
+        state = st.current_state.id
+        if state != State.PRIMARY_STATE_ACTIVE:
+            return True, f'bridge already {st.current_state.label}'
+        res, err = self._call(ChangeState, f'/{self.bridge_node}/change_state',
+                              ChangeState.Request(transition=Transition(id=Transition.TRANSITION_DEACTIVATE)))
+        if res is None or not res.success:
+            return False, f'deactivate failed ({err or "refused"})'
+        return True, 'bridge deactivated: load input off, current 0'
+
+    def _sequence(self, reason: str, failed: bool) -> None:
+        from std_srvs.srv import Trigger
+        level = r.Level.ERROR if failed else r.Level.OK
+        self._event('shutdown.begin', level, reason, (('outcome', 'failed' if failed else 'complete'),))
+        ok, msg = self._bridge_safe()
+        self._event('shutdown.bridge', r.Level.OK if ok else r.Level.ERROR, msg)
+        if self.sim_finished:
+            self._event('shutdown.sim', r.Level.OK, 'the sim had already finished')
+        else:
+            res, err = self._call(Trigger, contract.SERVICES['stop'].name, Trigger.Request())
+            self._event('shutdown.sim', r.Level.OK if res else r.Level.WARN,
+                        res.message if res else f'sim not reachable ({err})')
+        outcome = 'failed' if failed else 'complete'
+        self._event('shutdown.bag', level, f'closing the bag; trial {outcome}: {reason}',
+                    (('outcome', outcome), ('reason', reason)))
+        self.events.publisher.wait_for_all_acked(self.rclpy.duration.Duration(seconds=2.0))
+        res, err = self._call(Trigger, contract.SERVICES['close_bag'].name, Trigger.Request())
+        print(f'HAIL_SUPERVISOR_DONE outcome={"failed" if failed else "complete"} reason={reason!r} '
+              f'bag={"closed" if res else err}', flush=True)
+        self.done.set()
+
+    def spin(self) -> None:
+        from rclpy.executors import MultiThreadedExecutor
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(self.node)
+        while not self.done.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        executor.shutdown()
+
+
+def main(argv=None) -> int:
+    _, full = parse_node_args('supervisor', __doc__.split('\n')[0], PARAMETERS, argv)
+    rclpy = init(full)
+    sup = None
+    code = EXIT_FAILED
+    try:
+        sup = Supervisor(rclpy)
+        sup.spin()
+        code = sup.exit_code
+    except shutdown_exceptions():
+        code = EXIT_FAILED if sup is None or not sup.done.is_set() else sup.exit_code
+    except Exception as e:  # a bad trial or limits section: say which
+        print(f'hail_supervisor: {type(e).__name__}: {e}', file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if sup is not None:
+            sup.node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
