@@ -19,7 +19,7 @@ from .config import ConfigError, load_trial
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog='hail-sim', description='HAIL pure simulation (UUV plant)')
+    ap = argparse.ArgumentParser(prog='hail-sim', description='HAIL pure simulation (UUV and HEV plants)')
     sub = ap.add_subparsers(dest='cmd', required=True)
     r = sub.add_parser('run', help='run a trial')
     r.add_argument('trial', help='trial YAML path or built-in trial name')
@@ -64,6 +64,15 @@ def main(argv: list[str] | None = None) -> int:
         f'end SOC {s["end_soc"]:.4f}, predicted endurance to SOC 0.2 {s["predicted_endurance_hms"]}, '
         f'wall {s["wall_time_s"]:.1f} s ({s["realtime_factor"]:.0f}x real time)'
     )
+    if 'energy_wh_per_km' in s:
+        whkm = s['energy_wh_per_km']
+        print(
+            f'{s["cycle"]} x{s["cycle_repeat"]}: {s["distance_km"]:.3f} km, '
+            f'{whkm if whkm is not None else float("nan"):.1f} Wh/km, net charge {s["net_charge_c"]:.0f} C '
+            f'({s["charge_per_string_c"]:.1f} C per string), '
+            f'trace miss {s["trace_miss_kmh_rms"]:.2f} km/h rms, '
+            f'regenerated {s["regen_wh"]:.1f} Wh, {s["shifts"]} shifts'
+        )
     print(f'outputs: {", ".join(str(p) for p in paths)}')
     if res.error:
         print(f'hail-sim: run stopped: {res.error}', file=sys.stderr)

@@ -203,6 +203,159 @@ class VehicleConfig(_Strict):
 
 
 # ------------------------------------------------------------------------------------------------
+# HEV vehicle and drive-cycle mission (``kind: hev_vehicle`` / ``hev_mission``; docs/models.md HEV)
+# ------------------------------------------------------------------------------------------------
+
+
+class InductionMachineConfig(_Strict):
+    rs: Q('ohm') = Field(gt=0.0)
+    rr: Q('ohm') = Field(gt=0.0, description='rotor resistance referred to the stator')
+    lls: Q('H') = Field(gt=0.0, description='stator leakage inductance')
+    llr: Q('H') = Field(gt=0.0, description='rotor leakage inductance')
+    lm: Q('H') = Field(gt=0.0, description='magnetising inductance')
+    poles: int = Field(ge=2, le=100)
+    inertia: Q('kg*m^2') = Field(gt=0.0, description='rotor inertia')
+    rated_rotor_flux: Q('Wb') = Field(gt=0.0, description='rotor flux command below base speed (peak)')
+    base_speed: Q('rad/s') = Field(gt=0.0, description='field weakening above this shaft speed')
+    max_speed: Q('rad/s') = Field(gt=0.0)
+
+    @model_validator(mode='after')
+    def _check(self):
+        if self.poles % 2:
+            raise ValueError('poles must be even')
+        if self.base_speed >= self.max_speed:
+            raise ValueError('base_speed must be below max_speed')
+        return self
+
+    @property
+    def sigma_ls(self) -> float:
+        ls, lr = self.lls + self.lm, self.llr + self.lm
+        return ls - self.lm**2 / lr
+
+
+class ImDriveConfig(_Strict):
+    r_igbt: Q('ohm') = Field(ge=0.0)
+    v_igbt: Q('V') = Field(ge=0.0)
+    hysteresis_band: Q('A') = Field(gt=0.0)
+    current_limit: Q('A') = Field(gt=0.0, description='stator current amplitude limit (phase peak)')
+    torque_limit: Q('N*m') = Field(gt=0.0, description='below base speed')
+    power_limit: Q('W') = Field(gt=0.0, description='shaft power limit above base speed')
+
+
+class TransmissionConfig(_Strict):
+    ratios: list[float] = Field(min_length=1, max_length=8, description='gear ratios, first gear first')
+    efficiencies: list[float] = Field(min_length=1, max_length=8, description='per gear')
+    final_drive: float = Field(gt=0.0)
+    final_drive_efficiency: float = Field(gt=0.0, le=1.0)
+    upshift_speed: Q('rad/s') = Field(gt=0.0, description='motor speed above which it shifts up')
+    downshift_speed: Q('rad/s') = Field(gt=0.0, description='motor speed below which it shifts down')
+    shift_time: Q('s') = Field(ge=0.0, le=2.0, description='torque interruption after a shift')
+
+    @model_validator(mode='after')
+    def _check(self):
+        r = self.ratios
+        if len(self.efficiencies) != len(r):
+            raise ValueError('ratios and efficiencies need the same length')
+        if any(not 0.0 < e <= 1.0 for e in self.efficiencies):
+            raise ValueError('efficiencies must be in (0, 1]')
+        if any(x <= 0.0 for x in r) or any(b >= a for a, b in zip(r, r[1:], strict=False)):
+            raise ValueError('ratios must be positive and strictly decreasing')
+        if self.downshift_speed >= self.upshift_speed:
+            raise ValueError('downshift_speed must be below upshift_speed')
+        for a, b in zip(r, r[1:], strict=False):
+            # after an upshift at upshift_speed the motor must land clear above downshift_speed
+            if self.upshift_speed * b / a <= 1.05 * self.downshift_speed:
+                raise ValueError(
+                    f'ratio step {a:g} -> {b:g} would hunt: upshift_speed * {b:g}/{a:g} must exceed '
+                    '1.05 downshift_speed'
+                )
+        return self
+
+
+class BodyConfig(_Strict):
+    mass: Q('kg') = Field(gt=0.0)
+    c_drag: float = Field(gt=0.0, le=2.0)
+    frontal_area: Q('m^2') = Field(gt=0.0)
+    rho_air: Q('kg/m^3') = Field(gt=0.0)
+    rolling_resistance: float = Field(ge=0.0, le=0.05)
+    wheel_radius: Q('m') = Field(gt=0.05, le=1.0)
+    wheel_inertia: Q('kg*m^2') = Field(ge=0.0, description='all four wheels')
+    gravity: Q('m/s^2') = Field(gt=0.0)
+    grade: float = Field(0.0, ge=-0.3, le=0.3, description='constant road grade added to the cycle grade')
+
+
+class BrakesConfig(_Strict):
+    regen_power_limit: Q('W') = Field(ge=0.0)
+    regen_current_limit: Q('A') = Field(ge=0.0, description='pack charge current limit for regeneration')
+    regen_min_speed: Q('m/s') = Field(ge=0.0, description='regeneration fades out linearly below this')
+    max_brake_torque: Q('N*m') = Field(gt=0.0, description='friction brakes, all wheels')
+
+
+class DriverConfig(_Strict):
+    kp: float = Field(ge=0.0, description='N per m/s')
+    ki: float = Field(ge=0.0, description='N per m')
+    feedforward: bool = Field(True, description='add m_eff * (schedule acceleration) to the force demand')
+    max_force: float = Field(gt=0.0, description='N, clamp of the force demand and integrator')
+
+
+class HevLoadsConfig(_Strict):
+    accessories: Q('W') = Field(ge=0.0, description='constant, from the pack bus')
+
+
+class HevVehicleConfig(_Strict):
+    kind: Literal['hev_vehicle']
+    name: str
+    description: str = ''
+    pack: PackConfig
+    machine: InductionMachineConfig
+    drive: ImDriveConfig
+    transmission: TransmissionConfig
+    body: BodyConfig
+    brakes: BrakesConfig
+    driver: DriverConfig
+    loads: HevLoadsConfig
+
+    @model_validator(mode='after')
+    def _consistency(self):
+        if self.pack.soc_threshold >= self.pack.initial_soc:
+            raise ValueError('pack.soc_threshold must be below pack.initial_soc')
+        ids = self.machine.rated_rotor_flux / self.machine.lm
+        if ids >= self.drive.current_limit:
+            raise ValueError('drive.current_limit must exceed the magnetising current rated_rotor_flux/lm')
+        return self
+
+    def cell(self) -> CellParameters:
+        return load_cell_parameters(self.pack.cell)
+
+
+class HevMissionConfig(_Strict):
+    kind: Literal['hev_mission']
+    name: str
+    description: str = ''
+    cycle: str = Field(description='udds, hwfet, us06, ftp75 or a CSV path')
+    repeat: int = Field(1, ge=1, le=1000)
+    soc_stop: float = Field(ge=0.0, le=1.0)
+    duration: Q('s') | None = Field(None, gt=0.0, description='default: the cycle length times repeat')
+
+    @model_validator(mode='after')
+    def _duration(self):
+        from .cycles import load_cycle
+
+        try:
+            c = load_cycle(self.cycle)
+        except (FileNotFoundError, ValueError) as e:
+            raise ValueError(f'cycle: {e}') from None
+        if self.duration is None:
+            object.__setattr__(self, 'duration', c.duration * self.repeat)
+        return self
+
+    def schedule(self):
+        from .cycles import load_cycle
+
+        return load_cycle(self.cycle).repeated(self.repeat)
+
+
+# ------------------------------------------------------------------------------------------------
 # mission
 # ------------------------------------------------------------------------------------------------
 
@@ -324,8 +477,8 @@ class ResolvedTrial(BaseModel):
     model_config = ConfigDict(frozen=True, arbitrary_types_allowed=True)
 
     trial: TrialConfig
-    vehicle: VehicleConfig
-    mission: MissionConfig
+    vehicle: VehicleConfig | HevVehicleConfig
+    mission: MissionConfig | HevMissionConfig
     cell: CellParameters
     source: str = ''
 
@@ -364,19 +517,35 @@ def _validate(model: type[BaseModel], data: dict, source: str):
         raise ConfigError(_fmt_validation_error(e, source)) from None
 
 
-def load_vehicle(name_or_path: str | Path) -> VehicleConfig:
+def load_vehicle(name_or_path: str | Path) -> VehicleConfig | HevVehicleConfig:
     path = resolve_config(name_or_path, 'vehicles')
-    return _validate(VehicleConfig, _read_yaml(path), str(path))
+    data = _read_yaml(path)
+    model = HevVehicleConfig if data.get('kind') == 'hev_vehicle' else VehicleConfig
+    return _validate(model, data, str(path))
 
 
-def load_mission(name_or_path: str | Path) -> MissionConfig:
+def load_mission(name_or_path: str | Path) -> MissionConfig | HevMissionConfig:
     path = resolve_config(name_or_path, 'missions')
-    return _validate(MissionConfig, _read_yaml(path), str(path))
+    data = _read_yaml(path)
+    model = HevMissionConfig if data.get('kind') == 'hev_mission' else MissionConfig
+    return _validate(model, data, str(path))
 
 
-def switching_step_limit(vehicle: VehicleConfig) -> float:
+HEV_MAX_CELL_VOLTAGE = 4.2  # the bus is the pack: its highest voltage sets the current slew
+
+
+def switching_step_limit(vehicle: VehicleConfig | HevVehicleConfig) -> float:
     """Largest step the switching model accepts: the current may move at most one hysteresis band
-    per step, (2/3) V_bus h / L <= band, and h must resolve the electrical time constant L/r."""
+    per step, (2/3) V_bus h / L <= band, and h must resolve the electrical time constant L/r.
+    For the induction machine L is the transient inductance sigma Ls, V_bus the full-charge pack
+    voltage, and h must also resolve the electrical rotation at top speed (omega_e h <= 0.05)."""
+    if isinstance(vehicle, HevVehicleConfig):
+        m = vehicle.machine
+        vmax = vehicle.pack.n_series * HEV_MAX_CELL_VOLTAGE
+        h_band = vehicle.drive.hysteresis_band * m.sigma_ls / ((2.0 / 3.0) * vmax)
+        h_tau = 0.05 * m.sigma_ls / m.rs
+        h_rot = 0.05 / (m.max_speed * m.poles / 2)
+        return min(h_band, h_tau, h_rot)
     lmin = min(vehicle.machine.ld, vehicle.machine.lq)
     h_band = vehicle.drive.hysteresis_band * lmin / ((2.0 / 3.0) * vehicle.drive.bus_voltage)
     h_tau = 0.05 * lmin / vehicle.machine.rs
@@ -396,6 +565,11 @@ def resolve_trial(trial: TrialConfig, base_dir: Path | None = None, source: str 
         vehicle = load_vehicle(_dirs_relative(trial.vehicle, base))
         mission = load_mission(_dirs_relative(trial.mission, base))
         cell = load_cell_parameters(_dirs_relative(vehicle.pack.cell, base))
+        if isinstance(vehicle, HevVehicleConfig) != isinstance(mission, HevMissionConfig):
+            raise ConfigError(
+                f'{source}: mission: a {mission.kind} cannot run on a {vehicle.kind} '
+                '(hev_vehicle needs an hev_mission, uuv_vehicle a uuv_mission)'
+            )
     except FileNotFoundError as e:
         raise ConfigError(f'{source}: {e}') from None
     except ValidationError as e:
@@ -436,11 +610,29 @@ def resolve_trial(trial: TrialConfig, base_dir: Path | None = None, source: str 
         errors.append(f'  pack.cell_capacity: {vehicle.pack.cell_capacity} C disagrees with cell {cell.name}')
     if mission.soc_stop >= vehicle.pack.initial_soc:
         errors.append('  mission.soc_stop: must be below pack.initial_soc')
-    if vehicle.pack.n_series * 4.2 >= vehicle.drive.intermediate_voltage:
+    if isinstance(vehicle, HevVehicleConfig):
+        errors += _hev_checks(vehicle, mission)
+    elif vehicle.pack.n_series * 4.2 >= vehicle.drive.intermediate_voltage:
         errors.append('  pack.n_series: pack voltage must stay below drive.intermediate_voltage (boost)')
     if errors:
         raise ConfigError(f'invalid configuration in {source}:\n' + '\n'.join(errors))
     return ResolvedTrial(trial=trial, vehicle=vehicle, mission=mission, cell=cell, source=source)
+
+
+def _hev_checks(vehicle: HevVehicleConfig, mission: HevMissionConfig) -> list[str]:
+    errors = []
+    tr = vehicle.transmission
+    m = vehicle.machine
+    v_top = mission.schedule().max_speed
+    w_top = v_top * tr.ratios[-1] * tr.final_drive / vehicle.body.wheel_radius
+    if w_top > m.max_speed:
+        errors.append(
+            f'  mission.cycle: {v_top * 3.6:.1f} km/h needs {w_top * 30 / 3.141592653589793:.0f} rpm in top '
+            f'gear, above machine.max_speed ({m.max_speed * 30 / 3.141592653589793:.0f} rpm)'
+        )
+    if tr.upshift_speed > m.max_speed:
+        errors.append('  transmission.upshift_speed: above machine.max_speed')
+    return errors
 
 
 def load_trial(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> ResolvedTrial:
@@ -467,6 +659,8 @@ __all__ = [
     'ConfigError',
     'VehicleConfig',
     'MissionConfig',
+    'HevVehicleConfig',
+    'HevMissionConfig',
     'TrialConfig',
     'ResolvedTrial',
     'load_vehicle',

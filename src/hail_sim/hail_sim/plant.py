@@ -134,7 +134,21 @@ def build_parameters(rt: ResolvedTrial, fidelity: str) -> tuple[np.ndarray, int]
 
 
 class Plant:
-    """The UUV plant of a resolved trial at one fidelity (see the module docstring)."""
+    """The UUV plant of a resolved trial at one fidelity (see the module docstring).
+
+    ``Plant(rt)`` for an HEV trial (``vehicle.kind == 'hev_vehicle'``) returns a
+    :class:`hail_sim.hev_plant.HevPlant`, which has the same API."""
+
+    kind = 'uuv_vehicle'
+    columns = K.OUT_COLUMNS
+    kernel = K
+
+    def __new__(cls, rt: ResolvedTrial, *args, **kwargs):
+        if cls is Plant and getattr(rt.vehicle, 'kind', None) == 'hev_vehicle':
+            from .hev_plant import HevPlant
+
+            return super().__new__(HevPlant)
+        return super().__new__(cls)
 
     def __init__(self, rt: ResolvedTrial, fidelity: str | None = None, buffer_periods: int = 1024):
         fidelity = fidelity or rt.fidelity

@@ -70,8 +70,11 @@ def run(
     dec = decimation_s if decimation_s is not None else rt.trial.output.decimation_period
     d_periods = max(1, int(round(dec / tio)))
     chunk = max(d_periods, int(round(chunk_s / tio)) // d_periods * d_periods)
+    columns = plant.columns  # the plant kind's output columns (UUV: uuv_kernel.OUT_COLUMNS)
+    n_col = len(columns)
+    c_t = columns.index('t')
     # the decimated series is preallocated (its size is known): memory does not grow per step
-    series_arr = np.empty((n_total // d_periods + 2, K.N_OUT))
+    series_arr = np.empty((n_total // d_periods + 2, n_col))
     n_rows = 0
     soc0 = plant.soc
     show = rt.trial.output.progress if progress is None else progress
@@ -93,26 +96,26 @@ def run(
                 error = str(e)
                 out = e.outputs
             got = len(out)
-            data = out.data
+            data = getattr(out, 'full', out.data)
             # decimate: one row per block of d_periods periods, the block mean (t: the block end);
             # chunks are whole blocks, so blocks never straddle two calls (the last may be partial)
             full = got // d_periods
             if full:
-                blk = data[: full * d_periods].reshape(full, d_periods, K.N_OUT)
+                blk = data[: full * d_periods].reshape(full, d_periods, n_col)
                 series_arr[n_rows : n_rows + full] = blk.mean(axis=1)
-                series_arr[n_rows : n_rows + full, K.COL['t']] = blk[:, -1, K.COL['t']]
+                series_arr[n_rows : n_rows + full, c_t] = blk[:, -1, c_t]
                 n_rows += full
             rest = got - full * d_periods
             if rest:
                 series_arr[n_rows] = data[full * d_periods : got].mean(axis=0)
-                series_arr[n_rows, K.COL['t']] = data[got - 1, K.COL['t']]
+                series_arr[n_rows, c_t] = data[got - 1, c_t]
                 n_rows += 1
             done += got
             if bar is not None:
                 bar.update(round(done * tio) - round(last_t))
                 last_t = done * tio
                 if got:
-                    v = data[got - 1, K.COL['speed']]
+                    v = data[got - 1, columns.index('speed')]
                     bar.set_postfix_str(f'SOC {plant.soc:.4f} v {v:.2f} m/s', refresh=False)
             if plant.status == K.ST_SOC_STOP or rest or error:
                 break
@@ -120,7 +123,7 @@ def run(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t_wall
-    series = {name: series_arr[:n_rows, i].copy() for i, name in enumerate(K.OUT_COLUMNS)}
+    series = {name: series_arr[:n_rows, i].copy() for i, name in enumerate(columns)}
     del series_arr
     run_length = plant.t
     en = plant.energies()
@@ -146,7 +149,7 @@ def run(
         'start_soc': soc0,
         'end_soc': soc_end,
         'end_open_circuit_voltage_v': _ocv(plant),
-        'end_cell_temperature_c': float(plant.X[K.X_CELL + 3]),
+        'end_cell_temperature_c': _cell_temperature(plant),
         'predicted_endurance_s': predicted_endurance(run_length, soc0, soc_end),
         'predicted_endurance_hms': hms(predicted_endurance(run_length, soc0, soc_end)),
         'mean_speed_mps': (float(np.mean(series['speed'])) if len(series['speed']) else 0.0),
@@ -156,6 +159,8 @@ def run(
         'realtime_factor': run_length / wall if wall > 0 else math.inf,
         'steps': steps,
     }
+    if plant.kind == 'hev_vehicle':
+        summary.update(_hev_summary(plant, en))
     result = RunResult(rt.trial.name, fidelity, plant.h, tio, series, summary, error)
     result.last_good_state = {'X': plant.X.copy(), 'XI': plant.XI.copy()}
     return result
@@ -164,7 +169,34 @@ def run(
 def _ocv(plant: Plant) -> float:
     from .battery import cell_ocv
 
+    if plant.kind == 'hev_vehicle':
+        return plant.pack_ocv()
     return float(plant.rt.vehicle.pack.n_series * cell_ocv(plant.CP, plant.X[K.X_CELL : K.X_CELL + 5]))
+
+
+def _cell_temperature(plant: Plant) -> float:
+    if plant.kind == 'hev_vehicle':
+        return plant.cell_temperature()
+    return float(plant.X[K.X_CELL + 3])
+
+
+def _hev_summary(plant, en: dict) -> dict:
+    """Drive-cycle figures: distance, consumption, trace miss, the seed's per-string charge."""
+    dist = plant.distance_m()
+    m_par = plant.rt.vehicle.pack.m_parallel
+    return {
+        'cycle': plant.rt.mission.cycle,
+        'cycle_repeat': plant.rt.mission.repeat,
+        'schedule_distance_km': plant.cycle.distance_m / 1000.0,
+        'distance_km': dist / 1000.0,
+        'energy_wh_per_km': en['battery_j'] / 3.6 / dist if dist > 0 else math.nan,
+        'trace_miss_kmh_rms': plant.trace_miss_kmh(),
+        'net_charge_c': en['charge_c'],
+        'charge_per_string_c': en['charge_c'] / m_par,
+        'regen_wh': en['regen_j'] / 3600.0,
+        'friction_brake_wh': en['friction_brake_j'] / 3600.0,
+        'shifts': plant.shifts(),
+    }
 
 
 def _json_default(o):
@@ -181,8 +213,8 @@ def write_outputs(result: RunResult, out_dir: Path, plots: bool = True) -> list[
     np.savez(ts, **result.series)
     paths.append(ts)
     summ = dict(result.summary)
-    for k in ('predicted_endurance_s',):
-        if not math.isfinite(summ[k]):
+    for k in ('predicted_endurance_s', 'energy_wh_per_km'):
+        if k in summ and not math.isfinite(summ[k]):
             summ[k] = None
     sp = out_dir / 'summary.json'
     sp.write_text(json.dumps(summ, indent=2, default=_json_default) + '\n')
@@ -206,6 +238,8 @@ def _plots(result: RunResult, out_dir: Path) -> list[Path]:
     t_end = float(s['t'][-1])
     scale, unit = (1.0, 's') if t_end < 600.0 else ((60.0, 'min') if t_end < 3 * 3600.0 else (3600.0, 'h'))
     th = s['t'] / scale
+    if 'gear' in s:
+        return _hev_plots(result, out_dir, th, unit)
     specs = [
         ('speed', 'speed [m/s]', [('speed', 'speed'), ('speed_cmd', 'command')]),
         ('power', 'power [W]', [('p_bat', 'battery'), ('p_bus', 'motor bus'), ('p_payload', 'payload')]),
@@ -218,6 +252,40 @@ def _plots(result: RunResult, out_dir: Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(8, 3.2), dpi=100)
         for col, label in curves:
             ax.plot(th, s[col], label=label, lw=1.0)
+        ax.set_xlabel(f'time [{unit}]')
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.set_title(f'{result.trial} ({result.fidelity})')
+        if len(curves) > 1:
+            ax.legend(loc='best', fontsize=8)
+        fig.tight_layout()
+        p = out_dir / f'{name}.png'
+        fig.savefig(p)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def _hev_plots(result: RunResult, out_dir: Path, th: np.ndarray, unit: str) -> list[Path]:
+    """HEV: speed trace vs schedule, motor torque and speed, gear, pack current, voltage, SOC."""
+    import matplotlib.pyplot as plt
+
+    s = result.series
+    rpm = 30.0 / math.pi
+    specs = [
+        ('speed', 'speed [km/h]', [(s['speed'] * 3.6, 'vehicle'), (s['speed_cmd'] * 3.6, 'schedule')]),
+        ('torque', 'motor torque [N m]', [(s['torque'], 'torque'), (s['torque_cmd'], 'command')]),
+        ('motor_speed', 'motor speed [rpm]', [(s['omega_m'] * rpm, 'motor')]),
+        ('gear', 'gear', [(s['gear'], 'gear (period mean)')]),
+        ('current', 'pack current [A]', [(s['i_bat'], 'pack (discharge +)')]),
+        ('voltage', 'pack voltage [V]', [(s['v_bat'], 'pack')]),
+        ('soc', 'SOC', [(s['soc'], 'SOC')]),
+    ]
+    paths = []
+    for name, ylabel, curves in specs:
+        fig, ax = plt.subplots(figsize=(8, 3.2), dpi=100)
+        for y, label in curves:
+            ax.plot(th, y, label=label, lw=1.0)
         ax.set_xlabel(f'time [{unit}]')
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)

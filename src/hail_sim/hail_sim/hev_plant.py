@@ -1,0 +1,267 @@
+"""HEV plant built from a validated trial (``kind: hev_vehicle``): the same per-I/O-period API as the
+UUV :class:`hail_sim.plant.Plant` (``Plant(rt)`` returns one of these for an HEV trial).
+
+``advance_io_period(n_periods=1, external_pack_voltage=None)`` returns a :class:`HevPeriodOutputs`:
+``out[name]`` reads any column of :data:`hail_sim.hev_kernel.OUT_COLUMNS`; ``out.data`` holds the
+first :data:`~hail_sim.hev_kernel.N_COMMON` columns, which are the UUV plant's columns in the UUV
+order (``t, speed, speed_cmd, omega_m, torque, iq, id, p_bus, p_bat, i_bat, v_bat, soc, temp_c,
+p_payload, v_pack_model, torque_cmd``; here ``iq``/``id`` are the field-frame stator currents and
+``p_payload`` the accessory load), ``out.full`` all columns (adds ``gear`` (1-based),
+``lambda_r`` [Wb], ``f_brake`` [N] friction brake force, ``f_cmd`` [N] driver force demand,
+``distance`` [m], ``grade``, ``p_acc`` [W]). Rows are views into a buffer reused by the next call.
+
+The external pack voltage (a float or one per period) is the bus voltage of the inverter in that
+period and the voltage at which the period's power is drawn; the internal pack (the twin) still
+carries the demanded current. Without it the inverter runs on the twin's voltage of the previous
+period (the bus is the pack). Regeneration gives a negative pack current (charging).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import hev_kernel as K
+from .battery import X_SOC, X_TEMP, cell_ocv
+from .config import ResolvedTrial
+from .plant import Plant, SimulationError, Snapshot
+
+
+class HevPeriodOutputs:
+    """Rows of per-period outputs; ``out['gear']`` gives a column (a view)."""
+
+    __slots__ = ('full', 'data')
+
+    def __init__(self, full: np.ndarray):
+        self.full = full
+        self.data = full[:, : K.N_COMMON]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.full[:, K.COL[name]]
+
+    def __len__(self) -> int:
+        return self.full.shape[0]
+
+    def last(self) -> dict[str, float]:
+        return {n: float(self.full[-1, i]) for i, n in enumerate(K.OUT_COLUMNS)}
+
+
+def build_parameters(rt: ResolvedTrial, fidelity: str) -> tuple[np.ndarray, int]:
+    v = rt.vehicle
+    m = v.machine
+    d = v.drive
+    tr = v.transmission
+    b = v.body
+    h = rt.step(fidelity)
+    n_sub = max(1, int(round(rt.io_period(fidelity) / h)))
+    P = np.zeros(K.P_SIZE)
+    P[K.P_H] = h
+    P[K.P_TIO] = n_sub * h
+    P[K.P_RS] = m.rs
+    P[K.P_RR] = m.rr
+    P[K.P_LM] = m.lm
+    P[K.P_LS] = m.lls + m.lm
+    P[K.P_LR] = m.llr + m.lm
+    P[K.P_PP] = m.poles / 2
+    P[K.P_JM] = m.inertia
+    P[K.P_LAMR] = m.rated_rotor_flux
+    P[K.P_WBASE] = m.base_speed
+    P[K.P_WMAX] = m.max_speed
+    P[K.P_TMAX] = d.torque_limit
+    P[K.P_PMAX] = d.power_limit
+    P[K.P_IMAX] = d.current_limit
+    P[K.P_BAND] = d.hysteresis_band
+    P[K.P_RIGBT] = d.r_igbt
+    P[K.P_VIGBT] = d.v_igbt
+    P[K.P_RIPPLE] = 1.0
+    P[K.P_KP] = v.driver.kp
+    P[K.P_KI] = v.driver.ki
+    P[K.P_FF] = 1.0 if v.driver.feedforward else 0.0
+    P[K.P_FMAX] = v.driver.max_force
+    P[K.P_MASS] = b.mass
+    P[K.P_RW] = b.wheel_radius
+    P[K.P_HRCDA] = 0.5 * b.rho_air * b.c_drag * b.frontal_area
+    P[K.P_CRR] = b.rolling_resistance
+    P[K.P_GRAV] = b.gravity
+    P[K.P_JW] = b.wheel_inertia
+    P[K.P_GRADE] = b.grade
+    P[K.P_FD] = tr.final_drive
+    P[K.P_ETAFD] = tr.final_drive_efficiency
+    P[K.P_NGEAR] = len(tr.ratios)
+    P[K.P_UPSHIFT] = tr.upshift_speed
+    P[K.P_DNSHIFT] = tr.downshift_speed
+    P[K.P_TSHIFT] = tr.shift_time
+    for i, (r, e) in enumerate(zip(tr.ratios, tr.efficiencies, strict=True)):
+        P[K.P_RATIO0 + i] = r
+        P[K.P_ETA0 + i] = e
+    br = v.brakes
+    P[K.P_PREGEN] = br.regen_power_limit
+    P[K.P_IREGEN] = br.regen_current_limit
+    P[K.P_VREGEN] = br.regen_min_speed
+    P[K.P_TBRAKE] = br.max_brake_torque
+    P[K.P_PACC] = v.loads.accessories
+    P[K.P_NSER] = v.pack.n_series
+    P[K.P_MPAR] = v.pack.m_parallel
+    P[K.P_AMB] = v.pack.ambient_temperature
+    P[K.P_IPACKMAX] = v.pack.max_pack_current
+    P[K.P_VMINCELL] = v.pack.min_cell_voltage
+    P[K.P_SOCSTOP] = rt.mission.soc_stop
+    return P, n_sub
+
+
+class HevPlant(Plant):
+    """The HEV plant of a resolved trial at one fidelity (see the module docstring)."""
+
+    kind = 'hev_vehicle'
+    columns = K.OUT_COLUMNS
+    kernel = K
+
+    def __init__(self, rt: ResolvedTrial, fidelity: str | None = None, buffer_periods: int = 1024):
+        fidelity = fidelity or rt.fidelity
+        if fidelity not in ('switching', 'averaged'):
+            raise ValueError(f'unknown fidelity {fidelity!r}')
+        self.rt = rt
+        self.fidelity = fidelity
+        self.mode = K.MODE_SWITCHING if fidelity == 'switching' else K.MODE_AVERAGED
+        self.P, self.n_sub = build_parameters(rt, fidelity)
+        self.h = float(self.P[K.P_H])
+        self.io_period = float(self.P[K.P_TIO])
+        self.CP = rt.cell.to_array()
+        cyc = rt.mission.schedule()
+        self.cycle = cyc
+        self.sp_t = np.ascontiguousarray(cyc.time, dtype=np.float64)
+        self.sp_v = np.ascontiguousarray(cyc.speed, dtype=np.float64)
+        self.sp_g = np.ascontiguousarray(cyc.grade, dtype=np.float64)
+        v = rt.vehicle
+        self.X, self.XI = K.empty_state()
+        self.X[K.X_CE] = 1.0
+        xc = self.X[K.X_CELL : K.X_CELL + 5]
+        xc[X_SOC] = v.pack.initial_soc
+        xc[X_TEMP] = v.pack.initial_temperature
+        self.X[K.X_VBAT] = v.pack.n_series * float(cell_ocv(self.CP, xc))
+        self._bx = np.zeros_like(self.X)
+        self._bxi = np.zeros_like(self.XI)
+        self._buf = np.zeros((buffer_periods, K.N_OUT))
+        self._ext = np.full(buffer_periods, np.nan)
+
+    # state ---------------------------------------------------------------------------------
+    @property
+    def soc(self) -> float:
+        return float(self.X[K.X_CELL + X_SOC])
+
+    @property
+    def gear(self) -> int:
+        """Engaged gear, 1-based."""
+        return int(self.XI[K.XI_GEAR]) + 1
+
+    def pack_ocv(self) -> float:
+        return float(self.rt.vehicle.pack.n_series * cell_ocv(self.CP, self.X[K.X_CELL : K.X_CELL + 5]))
+
+    def cell_temperature(self) -> float:
+        return float(self.X[K.X_CELL + X_TEMP])
+
+    def restore(self, snap: Snapshot) -> None:
+        if snap.fidelity != self.fidelity:
+            raise ValueError('snapshot is from another fidelity')
+        if snap.X.shape != self.X.shape or snap.XI.shape != self.XI.shape:
+            raise ValueError('snapshot is from another plant kind')
+        self.X[:] = snap.X
+        self.XI[:] = snap.XI
+
+    def magnetic_energy(self) -> float:
+        """Energy stored in the machine's inductances now [J]."""
+        X = self.X
+        if self.mode == K.MODE_AVERAGED:
+            return float(X[K.X_WMAG])
+        P = self.P
+        lm, ls, lr = P[K.P_LM], P[K.P_LS], P[K.P_LR]
+        dd = ls * lr - lm * lm
+        w = 0.0
+        for a, b in ((K.X_LSA, K.X_LRA), (K.X_LSB, K.X_LRB)):
+            i_s = (lr * X[a] - lm * X[b]) / dd
+            i_r = (ls * X[b] - lm * X[a]) / dd
+            w += X[a] * i_s + X[b] * i_r
+        return 0.75 * float(w)
+
+    def kinetic_energy(self) -> float:
+        """Vehicle, wheels and rotor [J]."""
+        m_eff = K.effective_mass(self.P, int(self.XI[K.XI_GEAR]))
+        return 0.5 * float(m_eff) * float(self.X[K.X_V]) ** 2
+
+    def energies(self) -> dict[str, float]:
+        X = self.X
+        return {
+            'battery_j': float(X[K.X_E_BAT]),
+            'bus_j': float(X[K.X_E_BUS]),
+            'charge_c': float(X[K.X_Q_BAT]),
+            'aux_j': float(X[K.X_E_ACC]),
+            'regen_j': float(X[K.X_E_REGEN]),
+            'stator_copper_loss_j': float(X[K.X_E_CUS]),
+            'rotor_copper_loss_j': float(X[K.X_E_CUR]),
+            'copper_loss_j': float(X[K.X_E_CUS] + X[K.X_E_CUR]),
+            'inverter_loss_j': float(X[K.X_E_INV]),
+            'shaft_j': float(X[K.X_E_SHAFT]),
+            'transmission_loss_j': float(X[K.X_E_TRANS]),
+            'wheel_j': float(X[K.X_E_WHEEL]),
+            'aero_j': float(X[K.X_E_AERO]),
+            'rolling_j': float(X[K.X_E_ROLL]),
+            'grade_j': float(X[K.X_E_GRADE]),
+            'friction_brake_j': float(X[K.X_E_BRAKE]),
+            'shift_loss_j': float(X[K.X_E_SHIFT]),
+            'battery_internal_loss_j': float(X[K.X_E_BATLOSS]),
+        }
+
+    def distance_m(self) -> float:
+        return float(self.X[K.X_DIST])
+
+    def trace_miss_kmh(self) -> float:
+        """RMS of (speed - schedule) over the run so far [km/h]."""
+        t = self.t
+        return math.sqrt(float(self.X[K.X_ERR2]) / t) * 3.6 if t > 0 else 0.0
+
+    def shifts(self) -> int:
+        return int(self.XI[K.XI_NSHIFT])
+
+    # stepping ------------------------------------------------------------------------------
+    def advance_io_period(self, n_periods: int = 1, external_pack_voltage=None) -> HevPeriodOutputs:
+        n = int(n_periods)
+        if n < 1:
+            raise ValueError('n_periods must be >= 1')
+        if n > self._buf.shape[0]:
+            self._buf = np.zeros((n, K.N_OUT))
+            self._ext = np.full(n, np.nan)
+        ext = self._ext[:n]
+        if external_pack_voltage is None:
+            ext[:] = np.nan
+        else:
+            ext[:] = external_pack_voltage
+            if not np.all(np.isfinite(ext)) or np.any(ext <= 0.0):
+                raise ValueError('external_pack_voltage must be finite and positive')
+        self.XI[K.XI_STATUS] = K.ST_OK
+        done = K.advance_periods(
+            self.mode,
+            self.P,
+            self.CP,
+            self.X,
+            self.XI,
+            self.sp_t,
+            self.sp_v,
+            self.sp_g,
+            self.n_sub,
+            n,
+            ext,
+            self._buf,
+            self._bx,
+            self._bxi,
+        )
+        st = int(self.XI[K.XI_STATUS])
+        if st not in (K.ST_OK, K.ST_SOC_STOP):
+            raise SimulationError(
+                f'{K.STATUS_TEXT[st]} at t = {self.t:.6f} s (step {self.step_index}); '
+                'the plant holds the last good state',
+                st,
+                self.t,
+                HevPeriodOutputs(self._buf[:done]),
+            )
+        return HevPeriodOutputs(self._buf[:done])
