@@ -36,6 +36,7 @@ drive:
   current_limit: 400 A               # stator current amplitude
   torque_limit: 250 N*m
   power_limit: 55 kW                 # constant power above base speed
+  mean_current_trim: 0.5             # ours: field-frame trim of the hysteresis references per I/O period
 transmission:
   ratios: [2.8, 1.6, 1.0]
   efficiencies: [0.97, 0.975, 0.98]

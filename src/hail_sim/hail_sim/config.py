@@ -240,6 +240,9 @@ class ImDriveConfig(_Strict):
     current_limit: Q('A') = Field(gt=0.0, description='stator current amplitude limit (phase peak)')
     torque_limit: Q('N*m') = Field(gt=0.0, description='below base speed')
     power_limit: Q('W') = Field(gt=0.0, description='shaft power limit above base speed')
+    mean_current_trim: float = Field(
+        0.5, ge=0.0, lt=2.0, description='per I/O period: integrates out the mean error of the hysteresis loop'
+    )
 
 
 class TransmissionConfig(_Strict):

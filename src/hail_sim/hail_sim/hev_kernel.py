@@ -102,9 +102,10 @@ P_GRADE = 43
 P_FF = 44
 P_WMAX = 45
 P_RIPPLE = 62  # 1: the averaged plant books the switching plant's mean hysteresis-ripple losses
+P_TRIM = 63  # mean-current trim gain per I/O period (switching; 0 = plain hysteresis)
 P_RATIO0 = 46  # 8 gear ratios
 P_ETA0 = 54  # 8 gear efficiencies
-P_SIZE = 63
+P_SIZE = 64
 MAX_GEARS = 8
 
 # ---- float state X ----------------------------------------------------------------------------
@@ -148,7 +149,9 @@ X_ERR2 = 36  # integral of (v - v_cmd)^2 dt
 X_TE = 37  # last mean electromagnetic torque
 X_WMAG = 38  # magnetic energy at the end of the last period (averaged bookkeeping)
 X_FCMD = 39
-X_CELL = 40
+X_DTRIM = 40  # field-frame reference trims of the hysteresis loop (switching)
+X_QTRIM = 41
+X_CELL = 42
 X_SIZE = X_CELL + CELL_X_SIZE
 
 # ---- int state XI -----------------------------------------------------------------------------
@@ -273,7 +276,7 @@ def _shift_sync(P, X, XI, new_gear):
 
 
 @njit(cache=True, nogil=True)
-def _steps_switching(P, X, XI, vdc, ids, iqs, wsl, f_brake, grade, n_sub):
+def _steps_switching(P, X, XI, vdc, ids_c, iqs_c, wsl, f_brake, grade, n_sub):
     h = P[P_H]
     rs = P[P_RS]
     rr = P[P_RR]
@@ -321,6 +324,11 @@ def _steps_switching(P, X, XI, vdc, ids, iqs, wsl, f_brake, grade, n_sub):
     f_roll0 = P[P_CRR] * mg * math.cos(thg)
     f_grade = mg * math.sin(thg)
     hrcda = P[P_HRCDA]
+    # hysteresis references: the commands plus the mean-current trims (field frame)
+    ids = ids_c + X[X_DTRIM]
+    iqs = iqs_c + X[X_QTRIM]
+    sum_d = 0.0
+    sum_q = 0.0
     ebus = 0.0
     einv = 0.0
     ecus = 0.0
@@ -396,6 +404,8 @@ def _steps_switching(P, X, XI, vdc, ids, iqs, wsl, f_brake, grade, n_sub):
         isbm = (lr * lsbm - lm * lrbm) / dd
         iram = (ls * lram - lm * lsam) / dd
         irbm = (ls * lrbm - lm * lsbm) / dd
+        sum_d += isam * ce + isbm * se
+        sum_q += isbm * ce - isam * se
         iam = isam
         ibm = -0.5 * isam + SQ3_2 * isbm
         icm = -iam - ibm
@@ -446,6 +456,12 @@ def _steps_switching(P, X, XI, vdc, ids, iqs, wsl, f_brake, grade, n_sub):
     XI[XI_SA] = sa
     XI[XI_SB] = sb
     XI[XI_SC] = sc
+    # trim: the hysteresis band leaves a mean error in the field-frame currents (it depends on the
+    # back-EMF and the bus); integrate it out at the I/O rate, within one band
+    kt = P[P_TRIM]
+    if kt > 0.0:
+        X[X_DTRIM] = min(max(X[X_DTRIM] + kt * (ids_c - sum_d / n_sub), -band), band)
+        X[X_QTRIM] = min(max(X[X_QTRIM] + kt * (iqs_c - sum_q / n_sub), -band), band)
     X[X_E_CUS] += 1.5 * rs * ecus * h
     X[X_E_CUR] += 1.5 * rr * ecur * h
     X[X_E_INV] += einv * h

@@ -75,6 +75,7 @@ def build_parameters(rt: ResolvedTrial, fidelity: str) -> tuple[np.ndarray, int]
     P[K.P_RIGBT] = d.r_igbt
     P[K.P_VIGBT] = d.v_igbt
     P[K.P_RIPPLE] = 1.0
+    P[K.P_TRIM] = d.mean_current_trim
     P[K.P_KP] = v.driver.kp
     P[K.P_KI] = v.driver.ki
     P[K.P_FF] = 1.0 if v.driver.feedforward else 0.0
