@@ -241,7 +241,7 @@ class ImDriveConfig(_Strict):
     torque_limit: Q('N*m') = Field(gt=0.0, description='below base speed')
     power_limit: Q('W') = Field(gt=0.0, description='shaft power limit above base speed')
     mean_current_trim: float = Field(
-        0.5, ge=0.0, lt=2.0, description='per I/O period: integrates out the mean error of the hysteresis loop'
+        0.5, ge=0.0, lt=2.0, description='per I/O period: integrates out the hysteresis loop mean error'
     )
 
 
