@@ -153,8 +153,12 @@ def test_energy_balance(udds, fidelity):
     th = math.atan(0.02)
     assert e['grade_j'] == pytest.approx(1295 * 9.81 * math.sin(th) * p.distance_m(), rel=2e-3)
     assert e['rolling_j'] == pytest.approx(0.010 * 1295 * 9.81 * math.cos(th) * p.distance_m(), rel=2e-3)
-    # driveline: 2-3 % per gear and 3 % in the final drive, both ways
-    assert 0.04 < e['transmission_loss_j'] / (e['shaft_j'] + 2 * e['regen_j']) < 0.065
+    # driveline: the gear (2-3 %) and final drive (3 %) losses on the power through it either way:
+    # between (1 - eta_max) and (1/eta_min - 1) of it
+    eta_max, eta_min = 0.98 * 0.97, 0.97 * 0.97
+    frac = e['transmission_loss_j'] / e['shaft_abs_j']
+    assert 1 - eta_max < frac < 1 / eta_min - 1
+    assert e['shaft_abs_j'] > 1.2 * e['shaft_j']  # it regenerated
     # coulomb counting of the pack
     assert (0.85 - p.soc) * 7232.36 * 23 == pytest.approx(e['charge_c'], rel=1e-9)
 

@@ -151,7 +151,8 @@ X_WMAG = 38  # magnetic energy at the end of the last period (averaged bookkeepi
 X_FCMD = 39
 X_DTRIM = 40  # field-frame reference trims of the hysteresis loop (switching)
 X_QTRIM = 41
-X_CELL = 42
+X_E_SHAFT_ABS = 42  # integral of |Te omega_m|: the power through the driveline either way
+X_CELL = 43
 X_SIZE = X_CELL + CELL_X_SIZE
 
 # ---- int state XI -----------------------------------------------------------------------------
@@ -334,6 +335,7 @@ def _steps_switching(P, X, XI, vdc, ids_c, iqs_c, wsl, f_brake, grade, n_sub):
     ecus = 0.0
     ecur = 0.0
     esh = 0.0
+    eabs = 0.0
     etr = 0.0
     ewh = 0.0
     eaero = 0.0
@@ -424,6 +426,7 @@ def _steps_switching(P, X, XI, vdc, ids_c, iqs_c, wsl, f_brake, grade, n_sub):
         f_aero = hrcda * v * v
         f_roll = f_roll0 if v > 0.0 else 0.0
         esh += te * wm
+        eabs += abs(te * wm)
         ewh += fw * v
         etr += te * wm - fw * v
         eaero += f_aero * v
@@ -466,6 +469,7 @@ def _steps_switching(P, X, XI, vdc, ids_c, iqs_c, wsl, f_brake, grade, n_sub):
     X[X_E_CUR] += 1.5 * rr * ecur * h
     X[X_E_INV] += einv * h
     X[X_E_SHAFT] += esh * h
+    X[X_E_SHAFT_ABS] += eabs * h
     X[X_E_TRANS] += etr * h
     X[X_E_WHEEL] += ewh * h
     X[X_E_AERO] += eaero * h
@@ -532,6 +536,7 @@ def _steps_averaged(P, X, XI, ids, iqs, wsl, f_brake, grade, n_sub):
     hrcda = P[P_HRCDA]
     ecur = 0.0
     esh = 0.0
+    eabs = 0.0
     etr = 0.0
     ewh = 0.0
     eaero = 0.0
@@ -549,6 +554,7 @@ def _steps_averaged(P, X, XI, ids, iqs, wsl, f_brake, grade, n_sub):
         f_aero = hrcda * v * v
         f_roll = f_roll0 if v > 0.0 else 0.0
         esh += te * wm
+        eabs += abs(te * wm)
         ewh += fw * v
         etr += te * wm - fw * v
         eaero += f_aero * v
@@ -585,6 +591,7 @@ def _steps_averaged(P, X, XI, ids, iqs, wsl, f_brake, grade, n_sub):
     X[X_E_CUR] += e_cur
     X[X_E_INV] += e_inv
     X[X_E_SHAFT] += e_sh
+    X[X_E_SHAFT_ABS] += eabs * h
     X[X_E_TRANS] += etr * h
     X[X_E_WHEEL] += ewh * h
     X[X_E_AERO] += eaero * h

@@ -203,6 +203,7 @@ class HevPlant(Plant):
             'copper_loss_j': float(X[K.X_E_CUS] + X[K.X_E_CUR]),
             'inverter_loss_j': float(X[K.X_E_INV]),
             'shaft_j': float(X[K.X_E_SHAFT]),
+            'shaft_abs_j': float(X[K.X_E_SHAFT_ABS]),
             'transmission_loss_j': float(X[K.X_E_TRANS]),
             'wheel_j': float(X[K.X_E_WHEEL]),
             'aero_j': float(X[K.X_E_AERO]),
