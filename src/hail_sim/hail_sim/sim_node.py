@@ -52,6 +52,11 @@ PARAMETERS = {
     'grace_s': 'realtime: startup grace period, wall seconds (default 1)',
     'realtime_priority': 'SCHED_FIFO priority to ask for, 0 = do not ask (default 80)',
     'realtime_cpu': 'CPU to pin the realtime thread to, -1 = no pinning',
+    'min_state_subscribers': 'start only when /hail/sim/pack_state has this many readers (recorder, '
+                             'supervisor...; default 0)',
+    'min_demand_subscribers': 'hail: start only when the demand topic has this many readers (default 1: '
+                              'the bridge; 2 with a recorder)',
+    'start_timeout_s': 'wall seconds to wait for those readers before giving up (default 60)',
 }
 
 EXIT_OK, EXIT_FAILED = 0, 3
@@ -88,6 +93,9 @@ class SimNode:
                 ('grace_s', 1.0),
                 ('realtime_priority', 80),
                 ('realtime_cpu', -1),
+                ('min_state_subscribers', 0),
+                ('min_demand_subscribers', 1),
+                ('start_timeout_s', 60.0),
             )
         }
         self.p = p
@@ -151,6 +159,28 @@ class SimNode:
         )
 
     # -- shared ----------------------------------------------------------------------------------
+    def _readers_ready(self) -> bool:
+        """Nothing is published before every expected reader (bridge, recorder) is matched: a
+        bag must hold the first period too."""
+        if self.pub['sim_pack_state'].subscription_count() < self.p['min_state_subscribers']:
+            return False
+        if self.hail:
+            if self.pub['pack_current_demand'].subscription_count() < self.p['min_demand_subscribers']:
+                return False
+            if not self.node.count_publishers(contract.TOPICS['pack_feedback'].name):
+                return False
+        return True
+
+    def _wait_for_readers(self, executor) -> None:
+        deadline = time.monotonic() + self.p['start_timeout_s']
+        while not self._readers_ready():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"readers not matched within {self.p['start_timeout_s']} s "
+                                   f"(need {self.p['min_state_subscribers']} on pack_state"
+                                   + (f", {self.p['min_demand_subscribers']} on the demand and a bridge"
+                                      if self.hail else '') + ')')
+            executor.spin_once(timeout_sec=0.02)
+
     def _after_period(self) -> None:
         j = self.loop.period
         if j % self.telemetry_every == 0 or self.loop.finished:
@@ -257,19 +287,14 @@ class SimNode:
     def _lockstep_watch(self) -> None:
         if self.done.is_set():
             return
-        if not self.started:
-            # start when the bridge listens and answers on the contract topics
-            demand_pub = self.pub['pack_current_demand'].publisher
-            if demand_pub.get_subscription_count() and self.node.count_publishers(
-                contract.TOPICS['pack_feedback'].name
-            ):
-                self.started = True
-                self.wall_start = self.last_progress = time.monotonic()
-                demand = self.loop.start()
-                if demand is None:
-                    self._finish()
-                else:
-                    self.pub['pack_current_demand'].publish(demand)
+        if not self.started:  # the readers are matched (spin waited for them): go
+            self.started = True
+            self.wall_start = self.last_progress = time.monotonic()
+            demand = self.loop.start()
+            if demand is None:
+                self._finish()
+            else:
+                self.pub['pack_current_demand'].publish(demand)
             return
         if not self.paused and time.monotonic() - self.last_progress > self.p['reply_timeout_s']:
             self._finish(
@@ -400,6 +425,7 @@ class SimNode:
 
         executor = SingleThreadedExecutor()
         executor.add_node(self.node)
+        self._wait_for_readers(executor)
         if self.timing == 'asap':
             self._run_asap(executor)
         elif self.timing == 'lockstep':

@@ -29,7 +29,7 @@ class NodeProcess:
 
     def __init__(self, args: list[str], env: dict[str, str], name: str | None = None,
                  cwd: str | os.PathLike | None = None, log_path: str | os.PathLike | None = None,
-                 on_line: Callable[[str], None] | None = None):
+                 on_line: Callable[[str], None] | None = None, new_session: bool = False):
         self.args = [str(a) for a in args]
         self.env = dict(env)
         self.env.setdefault('PYTHONUNBUFFERED', '1')
@@ -42,6 +42,8 @@ class NodeProcess:
         self.killed = False
         self.log_path = Path(log_path) if log_path else None
         self.on_line = on_line
+        # a child in its own session does not get the terminal's Ctrl-C: its parent orchestrates
+        self.new_session = new_session
 
     @property
     def pid(self) -> int:
@@ -51,7 +53,8 @@ class NodeProcess:
     def start(self) -> 'NodeProcess':
         self.proc = subprocess.Popen(
             self.args, env=self.env, cwd=self.cwd, stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
+            start_new_session=self.new_session)
         self._reader = threading.Thread(target=self._read, name=f'read-{self.name}', daemon=True)
         self._reader.start()
         return self

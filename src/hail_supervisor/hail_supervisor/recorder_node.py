@@ -98,8 +98,11 @@ def main(argv=None) -> int:
     for k in keys:
         spec = contract.TOPICS[k]
         writer.add_topic(spec.name, spec.msg_type)
-        subs.append(node.create_subscription(convert.message_class(spec), spec.name, make_cb(k),
-                                             qos_profile(spec.qos), raw=True))
+        # a deep reader queue: a burst while a segment closes must wait, not be dropped
+        qos = qos_profile(contract.QosSpec(spec.qos.reliable, spec.qos.transient_local,
+                                           max(spec.qos.depth, 2000)))
+        subs.append(node.create_subscription(convert.message_class(spec), spec.name, make_cb(k), qos,
+                                             raw=True))
     diag = RecordPublisher(node, 'diagnostics')
 
     def publish_diagnostics():
@@ -120,13 +123,21 @@ def main(argv=None) -> int:
     from std_srvs.srv import Trigger
     node.create_service(Trigger, contract.SERVICES['close_bag'].name, on_close)
     log.info(f'recording {len(keys)} topics to {bag_path} (segments every {segment_s} s)')
+    from rclpy.executors import SingleThreadedExecutor
+    executor = SingleThreadedExecutor()  # one executor for the whole run: no per-spin set-up
+    executor.add_node(node)
     try:
         while not closing:
-            rclpy.spin_once(node, timeout_sec=0.1)
-        # drain what is already queued before closing, so the last events are in the bag
-        deadline = time.monotonic() + 0.5
-        while time.monotonic() < deadline:
-            rclpy.spin_once(node, timeout_sec=0.05)
+            executor.spin_once(timeout_sec=0.1)
+        # drain what is still queued before closing, so the last exchanges and events are in the
+        # bag: until nothing arrived for 0.3 s (at most 5 s)
+        deadline = time.monotonic() + 5.0
+        quiet_since, seen = time.monotonic(), -1
+        while time.monotonic() < deadline and time.monotonic() - quiet_since < 0.3:
+            executor.spin_once(timeout_sec=0.05)
+            total = sum(received.values())
+            if total != seen:
+                seen, quiet_since = total, time.monotonic()
     except shutdown_exceptions():
         pass
     finally:

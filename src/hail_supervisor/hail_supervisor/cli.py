@@ -1,0 +1,44 @@
+"""hail: run trials and build reports.
+
+    hail trial <trial.yaml|name> [--bench emulated|none|<bench>] [--timing lockstep|realtime] [--out DIR]
+    hail report <run dir>
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='hail', description='HAIL trials and reports')
+    sub = ap.add_subparsers(dest='cmd', required=True)
+    t = sub.add_parser('trial', help='run a trial (nodes as processes), record a bag, write a report')
+    t.add_argument('trial', help='trial name (config/trials) or YAML path')
+    t.add_argument('--bench', default='emulated',
+                   help="'emulated' (hail-bench), 'none' (pure simulation) or a bench config")
+    t.add_argument('--timing', choices=['lockstep', 'realtime', 'asap'], default=None)
+    t.add_argument('--out', help='run directory (default out/<trial>-<time>)')
+    t.add_argument('--duration', type=float, help='sim seconds to run (default: the mission)')
+    t.add_argument('--fidelity', choices=['switching', 'averaged'])
+    t.add_argument('--imperfections', choices=['ideal', 'seed'], default='ideal',
+                   help="emulated bench: an ideal one, or the seed's instrument errors")
+    t.add_argument('--latency', type=float, default=0.0, help='emulated load latency, s (GPIB: 0.25)')
+    t.add_argument('--seed', type=int, default=1, help='emulator noise seed')
+    t.add_argument('--snapshot-period', type=float, default=0.0, help='sim seconds between snapshots')
+    t.add_argument('--no-progress', action='store_true')
+    t.add_argument('--no-report', action='store_true')
+    r = sub.add_parser('report', help='build the report of a run directory')
+    r.add_argument('run_dir')
+    args = ap.parse_args(argv)
+    if args.cmd == 'trial':
+        from .trial import main_trial
+        return main_trial(args)
+    from .report import build_report
+    out = build_report(args.run_dir)
+    print(f'report: {out / "report.md"}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,233 @@
+"""The trial report, from a run directory's bag (no ROS graph needed).
+
+    hail report out/<run>            # writes out/<run>/report/
+
+Compares, as the seed's tables 4.4-4.7, the energy of the trial three ways:
+- HAIL: the platform's own figure, demanded current x returned (scaled) pack voltage per I/O
+  period, paired by stamp;
+- logger: the independent 2 s logger (the seed's external DAQ) on the test pack, V x I scaled to
+  the simulated pack, each sample held over its own interval (midpoints, clipped to the run);
+- Sim: a pure simulation of the same trial and duration on the plant's own pack model, run now.
+And, as table 3.3, the charge withdrawn from one string (the test pack's scale). Plus plots of
+voltage, current and power (HAIL vs logger vs Sim, full run and a startup close-up, as figures
+4.5-4.15), the timing summary and the supervisor's events, as Markdown, CSV and PNG.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from hail_msgs_py import contract, convert
+
+from .bag import bag_custom_data, read_bag
+
+
+def _err(a: float, b: float) -> float:
+    return abs(a - b) / abs(b) * 100.0 if b else math.nan
+
+
+def load_bag_series(bag: Path) -> dict:
+    """The bag's loop, telemetry, logger and event streams as arrays / lists."""
+    names = {t.name: k for k, t in contract.TOPICS.items()}
+    demands, feedback, logger, test_pack, twin, events, diags = {}, {}, [], [], [], [], []
+    for topic, _, _, msg in read_bag(bag):
+        key = names.get(topic)
+        if key is None:
+            continue
+        rec = convert.from_msg(key, msg)
+        if key == 'pack_current_demand':
+            demands[rec.stamp_ns] = (rec.current_a, rec.twin_voltage_v)
+        elif key == 'pack_feedback':
+            feedback.setdefault(rec.stamp_ns, (rec.voltage_v, rec.current_a, rec.temperature_c))
+        elif key == 'logger_pack_state':
+            logger.append((rec.stamp_ns, rec.voltage_v, rec.current_a))
+        elif key == 'test_pack_state':
+            test_pack.append((rec.stamp_ns, rec.voltage_v, rec.current_a, rec.temperature_c))
+        elif key == 'twin_pack_state':
+            twin.append((rec.stamp_ns, rec.voltage_v, rec.current_a, rec.soc))
+        elif key == 'events':
+            events += [(rec.stamp_ns, e) for e in rec.entries]
+        elif key == 'diagnostics':
+            diags += [e for e in rec.entries if e.name.startswith(contract.SIM_NODE)]
+    stamps = np.array(sorted(set(demands) & set(feedback)), dtype=np.int64)
+    return {
+        't': stamps * 1e-9,
+        'i_demand': np.array([demands[s][0] for s in stamps]),
+        'v_twin': np.array([demands[s][1] for s in stamps]),
+        'v_hail': np.array([feedback[s][0] for s in stamps]),
+        'i_measured': np.array([feedback[s][1] for s in stamps]),
+        'unanswered': len(set(demands) - set(feedback)),
+        'logger': np.array(sorted(logger), dtype=float).reshape(-1, 3),
+        'test_pack': np.array(sorted(test_pack), dtype=float).reshape(-1, 4),
+        'twin': np.array(sorted(twin), dtype=float).reshape(-1, 4),
+        'events': events,
+        'sim_diagnostics': diags[-1] if diags else None,
+    }
+
+
+def pure_simulation(trial_path: str, fidelity: str, duration_s: float) -> dict:
+    """The Sim column: the same trial on the plant's own pack, per I/O period."""
+    from hail_sim import uuv_kernel as K
+    from hail_sim.config import load_trial
+    from hail_sim.plant import Plant
+    from hail_sim.sim_loop import SimLoop
+    loop = SimLoop(Plant(load_trial(trial_path), fidelity), hail=False, duration_s=duration_s)
+    t, v, i = [], [], []
+    while True:
+        data = loop.advance(1000)
+        if data is None:
+            break
+        t.append(data[:, K.COL['t']].copy())
+        v.append(data[:, K.COL['v_bat']].copy())
+        i.append(data[:, K.COL['i_bat']].copy())
+    e = loop.energies()
+    return {'t': np.concatenate(t), 'v': np.concatenate(v), 'i': np.concatenate(i),
+            'energy_j': e['battery_j'], 'charge_c': e['charge_c'], 'period_s': loop.period_ns * 1e-9}
+
+
+def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
+    run_dir = Path(run_dir)
+    bag = run_dir / 'bag'
+    out = Path(out) if out else run_dir / 'report'
+    out.mkdir(parents=True, exist_ok=True)
+    custom = bag_custom_data(bag)
+    run = yaml.safe_load(custom['hail.run'])
+    vehicle = yaml.safe_load(custom['hail.vehicle'])
+    run_json = json.loads((run_dir / 'run.json').read_text()) if (run_dir / 'run.json').exists() else {}
+    n_sim, m_sim = vehicle['pack']['n_series'], vehicle['pack']['m_parallel']
+    s = load_bag_series(bag)
+    t = s['t']
+    period = float(np.median(np.diff(t))) if len(t) > 1 else float('nan')
+    sim_time = float(t[-1] + period) if len(t) else 0.0
+    rows, charge_rows = [], []
+    hail_j = float(np.sum(s['v_hail'] * s['i_demand']) * period) if len(t) else math.nan
+    sim = pure_simulation(run['trial_path'], run['fidelity'], sim_time) if sim_time > 0 else None
+    log = s['logger']
+    bench_series = 5
+    test_scale = n_sim * m_sim / bench_series  # power scale test pack -> simulated pack (eq. 2.1/2.2)
+    logger_j = logger_c = math.nan
+    if len(log) >= 2:
+        # each logged sample stands for its own interval (a DAQ log), clipped to the run
+        lt = log[:, 0] * 1e-9
+        edges = np.concatenate(([0.0], (lt[1:] + lt[:-1]) / 2, [sim_time]))
+        dt_k = np.clip(np.diff(np.clip(edges, 0.0, sim_time)), 0.0, None)
+        logger_j = float(np.sum(log[:, 1] * log[:, 2] * dt_k)) * test_scale
+        logger_c = float(np.sum(log[:, 2] * dt_k))
+    e_sim = sim['energy_j'] if sim else math.nan
+    wh = 1 / 3600.0
+    rows.append({
+        'trial': run_json.get('trial', run.get('trial_path', '')), 'timing': run.get('timing'),
+        'imperfections': run.get('imperfections'), 'sim_time_s': round(sim_time, 3),
+        'E_HAIL_Wh': hail_j * wh, 'E_logger_Wh': logger_j * wh, 'E_Sim_Wh': e_sim * wh,
+        'err_HAIL_vs_Sim_pct': _err(hail_j, e_sim), 'err_logger_vs_Sim_pct': _err(logger_j, e_sim),
+        'err_HAIL_vs_logger_pct': _err(hail_j, logger_j)})
+    hail_c = float(np.sum(s['i_demand']) * period) / m_sim if len(t) else math.nan
+    sim_c = sim['charge_c'] / m_sim if sim else math.nan
+    charge_rows.append({'trial': rows[0]['trial'], 'Q_HAIL_C': hail_c, 'Q_logger_C': logger_c,
+                        'Q_Sim_C': sim_c, 'err_HAIL_vs_Sim_pct': _err(hail_c, sim_c),
+                        'err_logger_vs_Sim_pct': _err(logger_c, sim_c)})
+    for name, table in (('energy.csv', rows), ('charge.csv', charge_rows)):
+        with open(out / name, 'w', newline='') as f:
+            w = csv.DictWriter(f, fieldnames=list(table[0]))
+            w.writeheader()
+            w.writerows(table)
+    plots = _plots(out, s, sim, test_scale, n_sim / bench_series, m_sim)
+    md = _markdown(rows[0], charge_rows[0], s, run, run_json, plots, period)
+    (out / 'report.md').write_text(md)
+    (out / 'report.json').write_text(json.dumps({'energy': rows[0], 'charge': charge_rows[0],
+                                                 'unanswered_demands': s['unanswered']}, indent=2))
+    return out
+
+
+def _plots(out: Path, s: dict, sim: dict | None, p_scale: float, v_scale: float, m: int) -> list[str]:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    t = s['t']
+    log = s['logger']
+    lt = log[:, 0] * 1e-9 if len(log) else np.array([])
+    made = []
+    if not len(t):
+        return made
+    close = min(60.0, t[-1] * 0.1 if t[-1] > 0 else 1.0)
+    series = {
+        'voltage': ('pack voltage [V]', t, s['v_hail'], lt, log[:, 1] * v_scale if len(log) else lt,
+                    sim['v'] if sim else None),
+        'current': ('pack current [A]', t, s['i_demand'], lt, log[:, 2] * m if len(log) else lt,
+                    sim['i'] if sim else None),
+        'power': ('pack power [W]', t, s['v_hail'] * s['i_demand'], lt,
+                  log[:, 1] * log[:, 2] * p_scale if len(log) else lt, sim['v'] * sim['i'] if sim else None),
+    }
+    for name, (label, th, yh, tl, yl, ys) in series.items():
+        for suffix, xmax in (('', None), ('_startup', close)):
+            fig, ax = plt.subplots(figsize=(9, 4.5))
+            if sim is not None:
+                ax.plot(sim['t'] - sim['period_s'], ys, lw=0.8, label='Sim (pure simulation)')
+            ax.plot(th, yh, lw=0.8, label='HAIL (bench voltage x demanded current)' if name == 'power'
+                    else 'HAIL')
+            if len(tl):
+                ax.plot(tl, yl, 'o-', ms=3, lw=0.8, label='logger (every 2 s, scaled)')
+            ax.set_xlabel('sim time [s]')
+            ax.set_ylabel(label)
+            if xmax:
+                ax.set_xlim(0, xmax)
+            ax.grid(True, alpha=0.3)
+            ax.legend(loc='best')
+            ax.set_title(f'{name}{" (startup)" if xmax else ""}')
+            fig.tight_layout()
+            fn = f'{name}{suffix}.png'
+            fig.savefig(out / fn, dpi=110)
+            plt.close(fig)
+            made.append(fn)
+    return made
+
+
+def _fmt(v) -> str:
+    return f'{v:.4f}' if isinstance(v, float) else str(v)
+
+
+def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[str], period: float) -> str:
+    lines = [f"# HAIL trial report: {e['trial']}", '',
+             f"Outcome: **{run_json.get('outcome', 'unknown')}** ({run_json.get('reason', '')}). "
+             f"Bench: {run.get('bench')}, timing: {run.get('timing')}, imperfections: "
+             f"{run.get('imperfections')}, fidelity: {run.get('fidelity')}, "
+             f"I/O period {period * 1e3:.3g} ms, "
+             f"sim time {e['sim_time_s']:.1f} s, restarts: {run_json.get('restarts', 0)}.", '',
+             '## Energy (as seed tables 4.4-4.7)', '',
+             '| trial | HAIL [Wh] | logger [Wh] | Sim [Wh] | HAIL vs Sim [%] | logger vs Sim [%] '
+             '| HAIL vs logger [%] |',
+             '|---|---|---|---|---|---|---|',
+             f"| {e['trial']} | {_fmt(e['E_HAIL_Wh'])} | {_fmt(e['E_logger_Wh'])} | {_fmt(e['E_Sim_Wh'])} | "
+             f"{_fmt(e['err_HAIL_vs_Sim_pct'])} | {_fmt(e['err_logger_vs_Sim_pct'])} | "
+             f"{_fmt(e['err_HAIL_vs_logger_pct'])} |", '',
+             '## Charge withdrawn from one string (as seed table 3.3)', '',
+             '| trial | HAIL [C] | logger [C] | Sim [C] | HAIL vs Sim [%] | logger vs Sim [%] |',
+             '|---|---|---|---|---|---|',
+             f"| {q['trial']} | {_fmt(q['Q_HAIL_C'])} | {_fmt(q['Q_logger_C'])} | {_fmt(q['Q_Sim_C'])} | "
+             f"{_fmt(q['err_HAIL_vs_Sim_pct'])} | {_fmt(q['err_logger_vs_Sim_pct'])} |", '',
+             f"Loop exchanges: {len(s['t'])} answered, {s['unanswered']} unanswered.", '',
+             '## Timing', '']
+    d = s['sim_diagnostics']
+    if d is not None:
+        lines += ['| quantity | value |', '|---|---|'] + [f'| {k} | {v} |' for k, v in d.values]
+    sim_res = run_json.get('sim', {})
+    if sim_res:
+        lines += ['', f"Wall time {sim_res.get('wall_s', 0):.1f} s for {sim_res.get('sim_time_s', 0):.1f} s "
+                  f"of sim time; missed exchanges {sim_res.get('missed_exchanges', 0)}."]
+        if 'timing_stats' in sim_res:
+            ts = sim_res['timing_stats']
+            lines += [f"Lateness p50 {ts['p50_us']:.1f} us, p99 {ts['p99_us']:.1f} us, max "
+                      f"{ts['max_us']:.1f} us, overruns {ts['overruns']}; scheduling "
+                      f"{sim_res.get('scheduling', {}).get('scheduler', 'default')}."]
+    lines += ['', '## Supervisor events', '', '| sim time [s] | level | event | message |',
+              '|---|---|---|---|']
+    for stamp, ev in s['events']:
+        lines.append(f'| {stamp * 1e-9:.3f} | {ev.level.name} | {ev.name} | {ev.message.replace("|", "/")} |')
+    lines += ['', '## Plots', ''] + [f'![{p}]({p})' for p in plots]
+    return '\n'.join(lines) + '\n'
