@@ -24,10 +24,13 @@ def emu(tmp_path):
         yield e
 
 
-def bridge_args(emu, *extra):
+def bridge_args(emu, *extra, watchdog_periods=1000):
+    """A 1 s watchdog by default: the test's own pauses (service calls, emulator queries) must
+    not trip it; the lost-sim test uses the bench file's 50 periods."""
     return [sys.executable, '-m', 'hail_hw_bridge.bridge_node', '--ros-args',
             '-p', 'bench:=emulated', '-p', f'emulator_endpoints:={emu.ready_file}',
-            '-p', 'lockstep:=true', '-p', 'sim_series:=7', '-p', 'sim_parallel:=111', *extra]
+            '-p', 'lockstep:=true', '-p', 'sim_series:=7', '-p', 'sim_parallel:=111',
+            '-p', f'watchdog_periods:={watchdog_periods}', *extra]
 
 
 class Sim:
@@ -82,7 +85,8 @@ def test_loop_and_sigterm_mid_run_leaves_the_load_off(emu, node_process, rclpy_n
 
 
 def test_lost_sim_trips_the_watchdog(emu, node_process, rclpy_node):
-    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true'), name='bridge')
+    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true', watchdog_periods=0),
+                        name='bridge')
     proc.wait_for_output(r'^HAIL_BRIDGE_READY', timeout=30)
     sim = Sim(rclpy_node)
     spin_until(rclpy_node, lambda: sim.pub.subscription_count() > 0, 10, 'bridge subscription')
@@ -147,3 +151,21 @@ def test_configure_failure_is_reported_and_safe(emu, node_process, tmp_path):
     assert 'configure failed' in info['why']
     assert proc.wait_exit(15) == 1
     assert emu.load_state()[0] is False
+
+
+def test_exception_in_the_demand_path_exits_with_the_load_off(emu, node_process, rclpy_node):
+    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true',
+                                    '-p', 'test_raise_after_demands:=3'), name='bridge')
+    proc.wait_for_output(r'^HAIL_BRIDGE_READY', timeout=30)
+    sim = Sim(rclpy_node)
+    spin_until(rclpy_node, lambda: sim.pub.subscription_count() > 0, 10, 'bridge subscription')
+    assert emu.load_state()[0] is True
+    for _ in range(2):
+        fb = sim.exchange(111.0)
+        assert fb.health == r.PackHealth.GOOD and fb.load_on
+    sim.pub.publish(r.PackCurrentDemand(sim.t_ns, 111.0))
+    info = exit_info(proc)
+    assert proc.wait_exit(15) == 1
+    assert 'RuntimeError: test hook' in info['why'] and info['safe_state_problems'] == []
+    assert emu.load_state()[0] is False
+    assert emu.control('EMUL:SUPP?').startswith('0,')

@@ -110,13 +110,14 @@ def test_supply_over_tcp_and_pty(persona):
             sup.close()
 
 
-def test_analog_load_with_seed_trims_is_accurate(emu):
+@pytest.mark.parametrize('via', ['tcp', 'pty'])
+def test_analog_load_with_seed_trims_is_accurate(emu, via):
     """The seed's analog path: appendix A trims cancel the load's programming/monitor errors."""
     emu.control('EMUL:MODEL n3300a')
     emu.control('EMUL:IMP analog_prog_gain,1.012')
     emu.control(f'EMUL:IMP vmon_gain,{19.3742 / 19.55!r}')
-    scpi = open_scpi_load(emu.resource('load'), 'n3300a')
-    daq = ScpiDaq(ScpiLink(VisaTransport(emu.resource('daq'))))
+    scpi = open_scpi_load(emu.resource('load', via), 'n3300a')
+    daq = ScpiDaq(ScpiLink(VisaTransport(emu.resource('daq', via))))
     load = AnalogLoad(scpi, daq, trims=AnalogTrims.seed(6.0), extra_ai=(2,))
     try:
         load.configure(LoadLimits(current_range_a=6.0))
@@ -131,6 +132,20 @@ def test_analog_load_with_seed_trims_is_accurate(emu):
         assert float(emu.control('EMUL:PACK?').split(',')[5]) == 0.0
     finally:
         load.safe_state()
+        load.close()
+
+
+def test_serial_resource_over_tcp_asrlsocket(emu):
+    """pyvisa-py serial sessions go through serial_for_url: ASRLsocket:// reaches a TCP port."""
+    emu.control('EMUL:MODEL n3300a')
+    load = open_scpi_load(emu.resource('load', 'asrlsocket'), 'n3300a')
+    try:
+        assert load.identify().startswith('HEWLETT-PACKARD,6060B')
+        load.configure(LoadLimits(current_range_a=6.0))
+        load.set_input(True)
+        assert load.set_and_measure(0.75).current_a == pytest.approx(0.75)
+        assert load.safe_state() == []
+    finally:
         load.close()
 
 
@@ -253,3 +268,17 @@ def test_realtime_mode_and_the_2s_logger():
         assert vals[4] - vals[0] == pytest.approx(0.2, abs=1e-9)
         assert 18 < vals[1] < 21 and vals[3] == pytest.approx(25.0, abs=0.1)
         assert float(e.control('EMUL:TIME?')) > 0.35
+
+
+def test_gpib_like_latency(emu):
+    load = _fresh_load(emu, timeout_s=2.0)
+    emu.control('EMUL:LAT load,0.25')
+    try:
+        t0 = time.monotonic()
+        m = load.set_and_measure(2.0)
+        dt = time.monotonic() - t0
+        assert 0.25 <= dt < 1.0 and m.current_a == pytest.approx(2.0)
+    finally:
+        emu.control('EMUL:LAT load,0')
+        load.safe_state()
+        load.close()

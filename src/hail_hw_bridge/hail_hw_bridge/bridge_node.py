@@ -23,8 +23,9 @@ import traceback
 
 from hail_msgs_py import contract
 from hail_msgs_py import records as r
-from hail_msgs_py.ros import (RecordPublisher, create_record_subscription, init, parse_node_args,
-                              shutdown_exceptions)
+from hail_msgs_py.ros import RecordPublisher, init, parse_node_args, shutdown_exceptions
+
+from .cdr import encode_feedback
 
 PARAMETERS = {
     'bench': 'bench name (config/benches) or YAML path (default: emulated)',
@@ -37,6 +38,9 @@ PARAMETERS = {
     'auto_start': 'configure and activate at start (default false: use the lifecycle services)',
     'telemetry_rate_hz': 'test pack and temperature rate in sim time (default 50)',
     'first_command_timeout_s': 'after activation, seconds to wait for the first demand (30)',
+    'watchdog_periods': "I/O periods without a demand before the safe state (0 = the bench file's)",
+    'realtime_priority': 'SCHED_FIFO priority for the demand thread, 0 = do not ask (default 0)',
+    'test_raise_after_demands': 'tests only: raise in the demand path after N demands (0 = off)',
 }
 
 
@@ -81,14 +85,20 @@ class BridgeNode:
             ('bench', 'emulated'), ('emulator_endpoints', ''), ('trial', ''),
             ('sim_series', 7), ('sim_parallel', 111), ('lockstep', False),
             ('auto_start', False), ('telemetry_rate_hz', contract.TELEMETRY_RATE_HZ),
-            ('first_command_timeout_s', 30.0))}
+            ('first_command_timeout_s', 30.0), ('watchdog_periods', 0), ('realtime_priority', 0),
+            ('test_raise_after_demands', 0))}
         self.log = node.get_logger()
         self.core = None
         self.bench = None
         self.pub = {k: RecordPublisher(node, k) for k in (
             'pack_feedback', 'test_pack_state', 'test_pack_temperature', 'logger_pack_state',
             'diagnostics')}
-        self.sub = None
+        self._feedback_pub = self.pub['pack_feedback'].publisher
+        import rclpy
+        # the demand subscription lives on a hidden helper node, served by its own thread
+        self.io_node = rclpy.create_node('_hail_bridge_io')
+        self.pump = None
+        self.fatal: BaseException | None = None
         self.timers = []
         self.telemetry_ns = int(1e9 / max(float(self.p['telemetry_rate_hz']), 1e-3))
         self._next_telemetry = 0
@@ -137,6 +147,8 @@ class BridgeNode:
             endpoints = read_endpoints(self.p['emulator_endpoints'])
             settings = CoreSettings.from_bench(self.bench, lockstep=bool(self.p['lockstep']))
             settings.first_command_timeout_s = float(self.p['first_command_timeout_s'])
+            if int(self.p['watchdog_periods']) > 0:
+                settings.watchdog_periods = int(self.p['watchdog_periods'])
             inst = build_instruments(self.bench, endpoints, lockstep=bool(self.p['lockstep']))
             self.core = BridgeCore(settings, self._scaling(), inst)
             self.core.configure()
@@ -160,24 +172,45 @@ class BridgeNode:
             return self.TCR.FAILURE
         n = self.node
         self._trip_reported = False
-        if self.sub is None:
-            self.sub = create_record_subscription(n, 'pack_current_demand', self._on_demand)
-        wd_period = max(self.core.watchdog.timeout_ns / 5e9, 0.001)
-        self.timers = [n.create_timer(wd_period, self._on_watchdog),
-                       n.create_timer(self.bench.health_poll_s, self._on_health),
+        if self.pump is None:
+            from .cdr import decode_demand
+            from .ros_pump import DemandPump
+            # the command watchdog is checked by the pump thread (every timeout/5)
+            wd_period = max(self.core.watchdog.timeout_ns / 5e9, 0.001)
+            self.pump = DemandPump(self.io_node, 'pack_current_demand', self._on_demand,
+                                   self._on_pump_error, idle=self._on_watchdog,
+                                   idle_period_s=wd_period,
+                                   realtime_priority=int(self.p['realtime_priority']),
+                                   decode_raw=decode_demand).start()
+            import gc
+            gc.collect()
+            gc.freeze()      # long-lived objects out of the collector's way (it stays enabled)
+        self.timers = [n.create_timer(self.bench.health_poll_s, self._on_health),
                        n.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, self._on_diagnostics)]
         if self.bench.logger is not None:
             self.timers.append(n.create_timer(self.bench.logger.period_s, self._on_logger))
-        self._emit('HAIL_BRIDGE_READY', {'state': self.core.state})
+        self._emit('HAIL_BRIDGE_READY', {'state': self.core.state,
+                                         'realtime': self.pump.realtime})
         return self.TCR.SUCCESS
 
     def _stop_loop(self) -> None:
         for t in self.timers:
             self.node.destroy_timer(t)
         self.timers = []
-        if self.sub is not None:
-            self.node.destroy_subscription(self.sub)
-            self.sub = None
+        if self.pump is not None:
+            self.pump.destroy()
+            self.pump = None
+
+    def _on_pump_error(self, exc: BaseException) -> None:
+        """An exception in the demand path: safe state now, then end the process (rc 1)."""
+        self.fatal = exc
+        self.log.error(f'demand path failed: {exc.__class__.__name__}: {exc}')
+        if self.core is not None:
+            self.core.safe_state()
+        try:
+            self.node.context.try_shutdown()
+        except Exception:  # noqa: BLE001
+            pass
 
     def on_deactivate(self):
         self._stop_loop()
@@ -208,11 +241,13 @@ class BridgeNode:
         if core is None:
             return
         self.n_demands += 1
+        if self.n_demands == self.p['test_raise_after_demands']:
+            raise RuntimeError(f'test hook: raising in the demand path at demand {self.n_demands}')
         s = core.step(d.stamp_ns, d.current_a)
         health = _health(s.health)
-        self.pub['pack_feedback'].publish(r.PackFeedback(
-            stamp_ns=d.stamp_ns, voltage_v=s.v_sim, current_a=s.i_sim,
-            temperature_c=s.temperature_c, health=health, load_on=s.load_on))
+        # the contract's PackFeedback, serialized directly (cdr.py; same mapping as convert.py)
+        self._feedback_pub.publish(encode_feedback(d.stamp_ns, s.v_sim, s.i_sim, s.temperature_c,
+                                                   int(health), s.load_on))
         if d.stamp_ns >= self._next_telemetry and not math.isnan(s.v_raw):
             self._next_telemetry = d.stamp_ns + self.telemetry_ns
             self.pub['test_pack_state'].publish(r.PackState(
@@ -311,6 +346,9 @@ def main(argv=None) -> int:
         executor.spin()
     except shutdown_exceptions() as exc:
         why = f'signal ({exc.__class__.__name__})'
+        if bridge is not None and bridge.fatal is not None:
+            why = f'error in the demand path: {bridge.fatal.__class__.__name__}: {bridge.fatal}'
+            rc = 1
     except BaseException as exc:  # noqa: BLE001 - every exit path ends in the safe state
         why = f'error: {exc.__class__.__name__}: {exc}'
         traceback.print_exc()
@@ -321,6 +359,7 @@ def main(argv=None) -> int:
         try:
             if bridge is not None:
                 bridge.node.destroy_node()
+                bridge.io_node.destroy_node()
         except Exception:  # noqa: BLE001
             pass
         rclpy.try_shutdown()

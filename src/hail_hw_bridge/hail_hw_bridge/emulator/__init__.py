@@ -44,6 +44,8 @@ def parse_args(argv=None):
     p.add_argument('--ambient', type=float, default=25.0)
     p.add_argument('--logger-period', type=float, default=2.0)
     p.add_argument('--ready-file', help='also write the endpoint JSON here (atomically)')
+    p.add_argument('--realtime-priority', type=int, default=0,
+                   help='ask for SCHED_FIFO at this priority (0 = do not ask)')
     return p.parse_args(argv)
 
 
@@ -66,7 +68,12 @@ def main(argv=None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    info = json.dumps(server.describe())
+    described = server.describe()
+    if args.realtime_priority > 0:
+        from hail_sim.realtime import request_realtime
+        described['realtime'] = request_realtime(args.realtime_priority, lock_memory=False,
+                                                 freeze_gc=False)
+    info = json.dumps(described)
     if args.ready_file:
         import os
         tmp = args.ready_file + '.tmp'

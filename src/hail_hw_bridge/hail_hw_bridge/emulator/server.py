@@ -83,7 +83,7 @@ class EmulatorServer:
         latency = latency or {}
         self.endpoints: dict[str, Endpoint] = {}
         specs = [('load', 'scpi', True), ('bk8500', 'bk8500', True), ('supply', 'scpi', True),
-                 ('daq', 'scpi', False), ('logger', 'scpi', False), ('control', 'scpi', False)]
+                 ('daq', 'scpi', True), ('logger', 'scpi', False), ('control', 'scpi', False)]
         for name, kind, with_pty in specs:
             self.endpoints[name] = Endpoint(name, kind, want_port=ports.get(name, 0),
                                             want_pty=pty and with_pty,

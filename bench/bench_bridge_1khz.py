@@ -1,0 +1,224 @@
+"""Sustained 1 kHz operation of the bridge node against the bench emulator.
+
+    .venv/bin/python bench/bench_bridge_1khz.py [--duration 300] [--bench emulated] [--json out]
+
+Three processes, as in a trial: ``hail-bench`` (realtime mode, seed imperfections), the bridge
+lifecycle node (``auto_start``), and a stand-in for the sim that publishes a pack current demand
+every 1 ms on absolute deadlines (a UUV-like profile: 111 A +/- ripple on the 7s111p pack) and
+collects the feedback. A *missed command* is a demand that got no feedback with its stamp, or
+feedback that is not GOOD (a trip, including the watchdog). Reports the counts, the demand ->
+feedback latency and the stand-in's wake-up lateness.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def pct(xs, q):
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q * len(xs)))] if xs else float('nan')
+
+
+def sim_standin(duration_s: float, period_s: float, out_path: str, priority: int = 0) -> int:
+    """The child process: publish demands at 1 kHz, record feedback arrival times."""
+    from hail_msgs_py import records as r
+    from hail_msgs_py.ros import RecordPublisher, create_record_subscription, init
+    rclpy = init()
+    from rclpy.executors import SingleThreadedExecutor
+
+    node = rclpy.create_node('hail_bench_sim_standin')
+    pub = RecordPublisher(node, 'pack_current_demand')
+    sent: dict[int, float] = {}
+    got: dict[int, tuple[float, int]] = {}
+    health_bad = []
+
+    def on_fb(f):
+        got[f.stamp_ns] = (time.perf_counter(), int(f.health))
+        if f.health != r.PackHealth.GOOD:
+            health_bad.append((f.stamp_ns, int(f.health)))
+
+    create_record_subscription(node, 'pack_feedback', on_fb)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    def spin_until_shutdown():
+        try:
+            ex.spin()
+        except Exception:  # noqa: BLE001 - ExternalShutdownException at the end
+            pass
+
+    spin = threading.Thread(target=spin_until_shutdown, daemon=True)
+    spin.start()
+    deadline = time.monotonic() + 30
+    while pub.subscription_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    period_ns = int(period_s * 1e9)
+    n = int(duration_s / period_s)
+    late = []
+    import gc
+    gc.collect()
+    gc.freeze()
+    realtime = {}
+    if priority > 0:
+        from hail_sim.realtime import request_realtime
+        realtime = request_realtime(priority, lock_memory=False, freeze_gc=False)
+    t0 = time.perf_counter()
+    for k in range(n):
+        target = t0 + k * period_s
+        now = time.perf_counter()
+        if target > now:
+            time.sleep(target - now)       # no busy wait: the 2 cores are shared
+        now = time.perf_counter()
+        late.append(now - target)
+        stamp = (k + 1) * period_ns
+        current = 111.0 + 40.0 * ((k // 250) % 2) + 5.0 * ((k % 20) / 20.0)
+        sent[stamp] = now
+        pub.publish(r.PackCurrentDemand(stamp, current))
+    drain = time.monotonic() + 2.0
+    while len(got) < len(sent) and time.monotonic() < drain:
+        time.sleep(0.01)
+    lat = [got[s][0] - t for s, t in sent.items() if s in got]
+    missing = [s for s in sent if s not in got]
+    res = {
+        'sent': len(sent), 'answered': len(got), 'missing': len(missing),
+        'not_good': len(health_bad), 'first_not_good': health_bad[:3],
+        'missed_commands': len(missing) + len(health_bad),
+        'latency_ms': {'median': pct(lat, 0.5) * 1e3, 'p99': pct(lat, 0.99) * 1e3,
+                       'p999': pct(lat, 0.999) * 1e3, 'max': max(lat) * 1e3 if lat else None,
+                       'mean': statistics.fmean(lat) * 1e3 if lat else None},
+        'publish_lateness_ms': {'median': pct(late, 0.5) * 1e3, 'p99': pct(late, 0.99) * 1e3,
+                                'max': max(late) * 1e3},
+        'wall_s': time.perf_counter() - t0,
+        'standin_realtime': realtime,
+    }
+    with open(out_path, 'w') as f:
+        json.dump(res, f)
+    rclpy.try_shutdown()          # ends ex.spin() in its thread
+    spin.join(5)
+    node.destroy_node()
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument('--duration', type=float, default=300.0)
+    ap.add_argument('--period', type=float, default=0.001)
+    ap.add_argument('--bench', default='emulated')
+    ap.add_argument('--imperfections', default='seed')
+    ap.add_argument('--priority', type=int, default=50,
+                    help='SCHED_FIFO priority for the emulator, the bridge demand thread and the '
+                         'sim stand-in (0 = normal scheduling)')
+    ap.add_argument('--json')
+    ap.add_argument('--role', default='main', help=argparse.SUPPRESS)
+    ap.add_argument('--out', help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.role == 'sim':
+        return sim_standin(args.duration, args.period, args.out, args.priority)
+
+    from hail_msgs_py.env import DomainLease, apply_ros_defaults, fastdds_profile_path
+
+    tmp = tempfile.mkdtemp(prefix='hail-bench-1khz-')
+    lease = DomainLease(prefer=(os.getpid() % 100) + 1)
+    env = dict(os.environ)
+    env.update({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': str(lease.domain_id),
+                'FASTRTPS_DEFAULT_PROFILES_FILE': str(fastdds_profile_path()),
+                'ROS_LOG_DIR': tmp, 'PYTHONUNBUFFERED': '1'})
+    apply_ros_defaults(env)
+    ready = os.path.join(tmp, 'bench.json')
+    procs = []
+
+    def start(cmd, name):
+        p = subprocess.Popen(cmd, env=env, stdout=open(os.path.join(tmp, name + '.log'), 'w'),
+                             stderr=subprocess.STDOUT)
+        procs.append(p)
+        return p
+
+    try:
+        start([sys.executable, '-m', 'hail_hw_bridge.emulator', '--ready-file', ready,
+               '--imperfections', args.imperfections, '--no-pty',
+               '--realtime-priority', str(args.priority)], 'emulator')
+        t_end = time.monotonic() + 30
+        while not os.path.exists(ready) and time.monotonic() < t_end:
+            time.sleep(0.05)
+        bridge = start([sys.executable, '-m', 'hail_hw_bridge.bridge_node', '--ros-args',
+                        '-p', f'bench:={args.bench}', '-p', f'emulator_endpoints:={ready}',
+                        '-p', 'auto_start:=true', '-p', 'sim_series:=7',
+                        '-p', 'sim_parallel:=111',
+                        '-p', f'realtime_priority:={args.priority}'], 'bridge')
+        out = os.path.join(tmp, 'sim.json')
+        sim = start([sys.executable, __file__, '--role', 'sim', '--duration', str(args.duration),
+                     '--period', str(args.period), '--out', out,
+                     '--priority', str(args.priority)], 'sim')
+        rc = sim.wait(args.duration + 120)
+        tick = os.sysconf('SC_CLK_TCK')
+
+        def cpu_s(p):
+            try:
+                with open(f'/proc/{p.pid}/stat') as f:
+                    fields = f.read().rsplit(')', 1)[1].split()
+                return (int(fields[11]) + int(fields[12])) / tick
+            except OSError:
+                return None
+        def threads_cpu(p):
+            out = {}
+            try:
+                for t in os.listdir(f'/proc/{p.pid}/task'):
+                    with open(f'/proc/{p.pid}/task/{t}/stat') as f:
+                        raw = f.read()
+                    name = raw.split('(', 1)[1].rsplit(')', 1)[0]
+                    fields = raw.rsplit(')', 1)[1].split()
+                    out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+            except OSError:
+                pass
+            return out
+        res_cpu = {'emulator_cpu_s': cpu_s(procs[0]), 'bridge_cpu_s': cpu_s(bridge),
+                   'bridge_threads_cpu_s': threads_cpu(bridge)}
+        bridge.send_signal(signal.SIGTERM)
+        bridge.wait(30)
+        with open(out) as f:
+            res = json.load(f)
+        log = open(os.path.join(tmp, 'bridge.log')).read()
+        exit_line = [ln for ln in log.splitlines() if ln.startswith('HAIL_BRIDGE_EXIT')]
+        res['bridge_exit'] = json.loads(exit_line[-1].split(' ', 1)[1]) if exit_line else None
+        res['trips'] = [ln for ln in log.splitlines() if ln.startswith('HAIL_BRIDGE_TRIP')]
+        res['sim_rc'] = rc
+        res.update(res_cpu)
+        res['duration_s'] = args.duration
+        res['bench'] = args.bench
+        res['priority'] = args.priority
+        ready_line = [ln for ln in log.splitlines() if ln.startswith('HAIL_BRIDGE_READY')]
+        res['bridge_ready'] = json.loads(ready_line[0].split(' ', 1)[1]) if ready_line else None
+        with open(ready) as f:
+            res['emulator_realtime'] = json.load(f).get('realtime')
+        res['load_avg'] = os.getloadavg()
+        res['logs'] = tmp
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                try:
+                    p.wait(15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        lease.release()
+    print(json.dumps(res, indent=2))
+    if args.json:
+        with open(args.json, 'w') as f:
+            json.dump(res, f, indent=2)
+    return 0 if res['missed_commands'] == 0 else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
