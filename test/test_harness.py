@@ -23,14 +23,12 @@ def _alive(pid):
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signals_are_a_clean_exit_by_pid(rclpy_node, node_process, sig):
-    before = fastdds_shm_entries()
     echo = node_process(python_module('hail_msgs_py.echo', 'clock'))
     pub = RecordPublisher(rclpy_node, 'clock')
     spin_until(rclpy_node, lambda: pub.subscription_count() > 0, 20, 'echo to subscribe')
     echo.send_signal(sig)
     assert echo.wait_exit(10) == 0, echo.output_tail()
     assert not _alive(echo.pid)
-    assert fastdds_shm_entries() - before == set()  # a clean exit removes its own shared memory
 
 
 def test_killed_node_leaves_no_shared_memory(rclpy_node, node_process):

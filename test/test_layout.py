@@ -114,9 +114,11 @@ def test_colcon_build_gives_ros2_run_layout(tmp_path, ros_env):
          '--build-base', str(tmp_path / 'build'), '--install-base', str(tmp_path / 'install')],
         cwd=tmp_path, env=ros_env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    # The environment a user gets from `source install/setup.bash`.
+    # The environment a user gets from `source install/setup.bash`, on a machine whose python3 is
+    # the one with ROS (here: the dev venv's, first on PATH).
+    base = dict(ros_env, PATH=f'{Path(sys.executable).parent}:{ros_env.get("PATH", "")}')
     dump = subprocess.run(['bash', '-c', f'source {tmp_path}/install/setup.bash && env -0'],
-                          env=ros_env, capture_output=True, timeout=60)
+                          env=base, capture_output=True, timeout=60)
     assert dump.returncode == 0, dump.stderr
     env = dict(kv.split('=', 1) for kv in dump.stdout.decode().split('\0') if '=' in kv)
     found = _resolve(sys.executable, env)

@@ -1,0 +1,125 @@
+"""`hail trial` end to end on the emulated bench: bag, report, limits, Ctrl-C, no process left."""
+
+import json
+import os
+import signal
+import socket
+import sys
+from importlib import resources
+from pathlib import Path
+
+import pytest
+import yaml
+from harness import wait_until
+
+from hail_supervisor.bag import bag_custom_data, read_bag
+
+TRIAL = 'uuv_lwv_3kt_demo'
+
+
+@pytest.fixture
+def lockstep_bench(tmp_path):
+    """The emulated bench with a command watchdog suited to lockstep (seconds, not 50 ms)."""
+    bench = yaml.safe_load((resources.files('hail_sim') / 'config' / 'benches' / 'emulated.yaml').read_text())
+    bench['watchdog_periods'] = 5000
+    path = tmp_path / 'bench.yaml'
+    path.write_text(yaml.safe_dump(bench))
+    return path
+
+
+def hail_trial(node_process, out, *args):
+    return node_process([sys.executable, '-m', 'hail_supervisor.cli', 'trial', TRIAL, '--out', str(out),
+                         '--fidelity', 'averaged', '--no-progress', *args], name='hail-trial')
+
+
+def sim_started(out: Path) -> bool:
+    log = out / 'logs' / 'sim.log'
+    return log.exists() and 'periods' in log.read_text()
+
+
+def children_gone(out: Path):
+    run = json.loads((out / 'run.json').read_text())
+    return run, all(code is not None for code in run['exit_codes'].values())
+
+
+def _pids_alive(out: Path) -> list[int]:
+    alive = []
+    for log in (out / 'logs').glob('*.log'):
+        for line in log.read_text().splitlines():
+            if line.startswith('{"pid"'):
+                pid = json.loads(line)['pid']
+                try:
+                    os.kill(pid, 0)
+                    alive.append(pid)
+                except ProcessLookupError:
+                    pass
+    return alive
+
+
+def test_lockstep_trial_writes_bag_and_report(node_process, tmp_path, lockstep_bench):
+    out = tmp_path / 'run'
+    proc = hail_trial(node_process, out, '--bench', str(lockstep_bench), '--duration', '20')
+    assert proc.wait_exit(240) == 0, proc.output_tail()
+    run, gone = children_gone(out)
+    assert gone and run['outcome'] == 'complete' and 'mission duration reached' in run['reason']
+    assert not _pids_alive(out)
+    custom = bag_custom_data(out / 'bag')
+    assert yaml.safe_load(custom['hail.run'])['timing'] == 'lockstep'
+    assert yaml.safe_load(custom['hail.vehicle'])['pack']['m_parallel'] == 111
+    report = json.loads((out / 'report' / 'report.json').read_text())
+    assert report['unanswered_demands'] == 0
+    e = report['energy']
+    # an ideal emulated bench: HAIL vs Sim far below the 0.1 % target; logger within a few %
+    assert e['err_HAIL_vs_Sim_pct'] < 0.1
+    assert e['err_logger_vs_Sim_pct'] < 5.0
+    assert e['E_Sim_Wh'] == pytest.approx(83 * 20 / 3600, rel=0.1)  # accelerating to about 97 W
+    md = (out / 'report' / 'report.md').read_text()
+    assert '## Energy' in md and 'shutdown.bag' in md
+    for png in ('voltage.png', 'current.png', 'power.png', 'power_startup.png'):
+        assert (out / 'report' / png).stat().st_size > 10_000
+    topics = {t for t, _, _, _ in read_bag(out / 'bag')}
+    assert {'/hail/sim/pack_current_demand', '/hail/bridge/pack_feedback', '/hail/bridge/logger',
+            '/hail/supervisor/events', '/clock'} <= topics
+    for node in ('sim', 'bridge', 'supervisor', 'recorder'):
+        assert (out / 'params' / f'{node}.yaml').exists()
+
+
+def _emulator_control(out: Path, command: str) -> None:
+    ready = wait_until(lambda: (out / 'bench.json').exists() and json.loads((out / 'bench.json').read_text()),
+                       60, 'the emulator endpoints')
+    port = ready['endpoints']['control']['tcp']
+    with socket.create_connection(('127.0.0.1', port), timeout=5) as s:
+        s.sendall(command.encode() + b'\n')
+
+
+def test_over_temperature_ends_in_the_safe_state_with_the_reason(node_process, tmp_path, lockstep_bench):
+    out = tmp_path / 'run'
+    proc = hail_trial(node_process, out, '--bench', str(lockstep_bench), '--duration', '60')
+    proc.wait_for_output(r'supervisor\.start', 120)
+    wait_until(lambda: sim_started(out), 60, 'the sim to start')
+    _emulator_control(out, 'EMUL:FAULT:OTEMP 47')
+    assert proc.wait_exit(240) == 3, proc.output_tail()  # a failed trial
+    run, gone = children_gone(out)
+    assert gone and run['outcome'] == 'failed'
+    assert not _pids_alive(out)
+    bridge_log = (out / 'logs' / 'bridge.log').read_text()
+    assert 'OVERHEAT' in bridge_log
+    md = (out / 'report' / 'report.md').read_text()
+    assert 'OVERHEAT' in md and 'shutdown.bridge' in md
+    events = [e for e in run['events'] if e[1] in ('limit.bridge_trip', 'limit.temperature')]
+    assert events, run['events']
+
+
+def test_ctrl_c_stops_safely_and_still_reports(node_process, tmp_path, lockstep_bench):
+    out = tmp_path / 'run'
+    proc = hail_trial(node_process, out, '--bench', str(lockstep_bench), '--duration', '120')
+    wait_until(lambda: sim_started(out), 120, 'the sim to start')
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait_exit(120) == 130, proc.output_tail()
+    run, gone = children_gone(out)
+    assert gone and run['outcome'] == 'interrupted'
+    assert not _pids_alive(out)
+    kinds = [e[1] for e in run['events']]
+    assert kinds.index('operator.safe_stop') < kinds.index('shutdown.bridge') < kinds.index('shutdown.bag')
+    assert (out / 'report' / 'report.md').exists()
+    assert 'bag closed' in (out / 'logs' / 'recorder.log').read_text()
