@@ -252,6 +252,7 @@ class TrialRunner:
                 self.bar = tqdm(total=round(self.duration), unit='sim s', desc=self.rt.trial.name,
                                 dynamic_ncols=True)
             sup = self.procs['supervisor']
+            last_post = ''
             while sup.poll() is None:
                 executor.spin_once(timeout_sec=0.1)
                 if self.state.restart_requested:
@@ -262,9 +263,12 @@ class TrialRunner:
                     raise TrialError(f'the sim exited with {sim.poll()} before starting: '
                                      f'{sim.output_tail(2)}')
                 if self.bar is not None:
-                    self.bar.n = min(round(self.state.sim_time_s), self.bar.total)
-                    self.bar.set_postfix_str(f'SOC {self.state.soc:.4f} P {self.state.power_w:.1f} W '
-                                             f'alarms {self.state.alarms}', refresh=True)
+                    n = min(round(self.state.sim_time_s), self.bar.total)
+                    post = (f'SOC {self.state.soc:.4f} P {self.state.power_w:.1f} W '
+                            f'alarms {self.state.alarms}')
+                    if n != self.bar.n or post != last_post:  # redraw only on change
+                        self.bar.n, last_post = n, post
+                        self.bar.set_postfix_str(post, refresh=True)
             self.outcome = 'complete' if sup.poll() == 0 else 'failed'
         except KeyboardInterrupt:
             interrupted = True
