@@ -20,7 +20,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -32,37 +31,39 @@ def pct(xs, q):
 
 
 def sim_standin(duration_s: float, period_s: float, out_path: str, priority: int = 0) -> int:
-    """The child process: publish demands at 1 kHz, record feedback arrival times."""
-    from hail_msgs_py import records as r
-    from hail_msgs_py.ros import RecordPublisher, create_record_subscription, init
+    """The child process: publish demands at 1 kHz, record feedback arrival times.
+
+    Uses the same fast path as the bridge (raw CDR, a wait-set thread for the replies), so the
+    stand-in's own rclpy cost does not swamp the shared 2 cores.
+    """
+    from hail_hw_bridge.cdr import decode_battery_loop, encode_demand
+    from hail_hw_bridge.ros_pump import DemandPump
+    from hail_msgs_py.ros import RecordPublisher, init
     rclpy = init()
-    from rclpy.executors import SingleThreadedExecutor
 
     node = rclpy.create_node('hail_bench_sim_standin')
     pub = RecordPublisher(node, 'pack_current_demand')
+    raw_pub = pub.publisher
     sent: dict[int, float] = {}
-    got: dict[int, tuple[float, int]] = {}
+    got: dict[int, float] = {}
     health_bad = []
+    pc = time.perf_counter
 
-    def on_fb(f):
-        got[f.stamp_ns] = (time.perf_counter(), int(f.health))
-        if f.health != r.PackHealth.GOOD:
-            health_bad.append((f.stamp_ns, int(f.health)))
+    def on_fb(fields):
+        stamp, _v, _i, _t, health = fields
+        got[stamp] = pc()
+        if health != 1:
+            health_bad.append((stamp, health))
 
-    create_record_subscription(node, 'pack_feedback', on_fb)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    def spin_until_shutdown():
-        try:
-            ex.spin()
-        except Exception:  # noqa: BLE001 - ExternalShutdownException at the end
-            pass
+    def decode(raw):
+        stamp, v, i, t, _status, health = decode_battery_loop(raw)
+        return stamp, v, i, t, health
 
-    spin = threading.Thread(target=spin_until_shutdown, daemon=True)
-    spin.start()
+    pump = DemandPump(node, 'pack_feedback', on_fb, decode_raw=decode).start()
     deadline = time.monotonic() + 30
     while pub.subscription_count() < 1 and time.monotonic() < deadline:
         time.sleep(0.01)
+    time.sleep(0.5)                      # let the bridge's reply writer match our reader
     period_ns = int(period_s * 1e9)
     n = int(duration_s / period_s)
     late = []
@@ -73,22 +74,22 @@ def sim_standin(duration_s: float, period_s: float, out_path: str, priority: int
     if priority > 0:
         from hail_sim.realtime import request_realtime
         realtime = request_realtime(priority, lock_memory=False, freeze_gc=False)
-    t0 = time.perf_counter()
+    t0 = pc()
     for k in range(n):
         target = t0 + k * period_s
-        now = time.perf_counter()
+        now = pc()
         if target > now:
             time.sleep(target - now)       # no busy wait: the 2 cores are shared
-        now = time.perf_counter()
+        now = pc()
         late.append(now - target)
         stamp = (k + 1) * period_ns
         current = 111.0 + 40.0 * ((k // 250) % 2) + 5.0 * ((k % 20) / 20.0)
         sent[stamp] = now
-        pub.publish(r.PackCurrentDemand(stamp, current))
+        raw_pub.publish(encode_demand(stamp, current))
     drain = time.monotonic() + 2.0
     while len(got) < len(sent) and time.monotonic() < drain:
         time.sleep(0.01)
-    lat = [got[s][0] - t for s, t in sent.items() if s in got]
+    lat = [got[s] - t for s, t in sent.items() if s in got]
     missing = [s for s in sent if s not in got]
     res = {
         'sent': len(sent), 'answered': len(got), 'missing': len(missing),
@@ -99,15 +100,21 @@ def sim_standin(duration_s: float, period_s: float, out_path: str, priority: int
                        'mean': statistics.fmean(lat) * 1e3 if lat else None},
         'publish_lateness_ms': {'median': pct(late, 0.5) * 1e3, 'p99': pct(late, 0.99) * 1e3,
                                 'max': max(late) * 1e3},
-        'wall_s': time.perf_counter() - t0,
+        'wall_s': pc() - t0,
         'standin_realtime': realtime,
     }
     with open(out_path, 'w') as f:
         json.dump(res, f)
-    rclpy.try_shutdown()          # ends ex.spin() in its thread
-    spin.join(5)
+    pump.destroy()
     node.destroy_node()
+    rclpy.try_shutdown()
     return 0
+
+
+def _cpu_s(pid: int, tick: int) -> float:
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / tick
 
 
 def main(argv=None) -> int:
@@ -116,9 +123,11 @@ def main(argv=None) -> int:
     ap.add_argument('--period', type=float, default=0.001)
     ap.add_argument('--bench', default='emulated')
     ap.add_argument('--imperfections', default='seed')
-    ap.add_argument('--priority', type=int, default=50,
+    ap.add_argument('--priority', type=int, default=0,
                     help='SCHED_FIFO priority for the emulator, the bridge demand thread and the '
                          'sim stand-in (0 = normal scheduling)')
+    ap.add_argument('--nice', type=int, default=-10,
+                    help='nice increment for the three processes (the host is shared; 0 = none)')
     ap.add_argument('--json')
     ap.add_argument('--role', default='main', help=argparse.SUPPRESS)
     ap.add_argument('--out', help=argparse.SUPPRESS)
@@ -139,8 +148,14 @@ def main(argv=None) -> int:
     procs = []
 
     def start(cmd, name):
+        def nice():
+            if args.nice:
+                try:
+                    os.nice(args.nice)
+                except OSError:
+                    pass
         p = subprocess.Popen(cmd, env=env, stdout=open(os.path.join(tmp, name + '.log'), 'w'),
-                             stderr=subprocess.STDOUT)
+                             stderr=subprocess.STDOUT, preexec_fn=nice)
         procs.append(p)
         return p
 
@@ -156,20 +171,20 @@ def main(argv=None) -> int:
                         '-p', 'auto_start:=true', '-p', 'sim_series:=7',
                         '-p', 'sim_parallel:=111',
                         '-p', f'realtime_priority:={args.priority}'], 'bridge')
+        t_end = time.monotonic() + 60
+        blog = os.path.join(tmp, 'bridge.log')
+        while time.monotonic() < t_end:
+            with open(blog) as f:
+                if 'HAIL_BRIDGE_READY' in f.read():
+                    break
+            time.sleep(0.05)
+        tick = os.sysconf('SC_CLK_TCK')
+        cpu0 = {'bridge': _cpu_s(bridge.pid, tick), 'emulator': _cpu_s(procs[0].pid, tick)}
         out = os.path.join(tmp, 'sim.json')
         sim = start([sys.executable, __file__, '--role', 'sim', '--duration', str(args.duration),
                      '--period', str(args.period), '--out', out,
                      '--priority', str(args.priority)], 'sim')
         rc = sim.wait(args.duration + 120)
-        tick = os.sysconf('SC_CLK_TCK')
-
-        def cpu_s(p):
-            try:
-                with open(f'/proc/{p.pid}/stat') as f:
-                    fields = f.read().rsplit(')', 1)[1].split()
-                return (int(fields[11]) + int(fields[12])) / tick
-            except OSError:
-                return None
         def threads_cpu(p):
             out = {}
             try:
@@ -182,7 +197,8 @@ def main(argv=None) -> int:
             except OSError:
                 pass
             return out
-        res_cpu = {'emulator_cpu_s': cpu_s(procs[0]), 'bridge_cpu_s': cpu_s(bridge),
+        res_cpu = {'emulator_loop_cpu_s': _cpu_s(procs[0].pid, tick) - cpu0['emulator'],
+                   'bridge_loop_cpu_s': _cpu_s(bridge.pid, tick) - cpu0['bridge'],
                    'bridge_threads_cpu_s': threads_cpu(bridge)}
         bridge.send_signal(signal.SIGTERM)
         bridge.wait(30)
@@ -194,9 +210,13 @@ def main(argv=None) -> int:
         res['trips'] = [ln for ln in log.splitlines() if ln.startswith('HAIL_BRIDGE_TRIP')]
         res['sim_rc'] = rc
         res.update(res_cpu)
+        n = max(res['answered'], 1)
+        res['bridge_cpu_us_per_demand'] = res['bridge_loop_cpu_s'] / n * 1e6
+        res['emulator_cpu_us_per_demand'] = res['emulator_loop_cpu_s'] / n * 1e6
         res['duration_s'] = args.duration
         res['bench'] = args.bench
         res['priority'] = args.priority
+        res['nice'] = args.nice
         ready_line = [ln for ln in log.splitlines() if ln.startswith('HAIL_BRIDGE_READY')]
         res['bridge_ready'] = json.loads(ready_line[0].split(' ', 1)[1]) if ready_line else None
         with open(ready) as f:

@@ -30,6 +30,9 @@ def test_feedback_bytes_match_rclpy_and_decode_to_the_record(fb):
     assert [b for i, b in enumerate(raw) if i not in pad] == \
            [b for i, b in enumerate(ref) if i not in pad]
     back = convert.from_msg(spec, deserialize_message(raw, BatteryState))
+    stamp, _v, _i, _t, status, health = cdr.decode_battery_loop(raw)
+    assert (stamp, health) == (fb.stamp_ns, int(fb.health))
+    assert (status == cdr.STATUS_NOT_CHARGING) == (not fb.load_on)
     f32 = lambda x: float(__import__('numpy').float32(x))  # noqa: E731
     assert back.stamp_ns == fb.stamp_ns and back.health == fb.health and back.load_on == fb.load_on
     for a, b in ((back.voltage_v, fb.voltage_v), (back.current_a, fb.current_a),
@@ -49,3 +52,18 @@ def test_demand_decode_matches_converter(frame):
     assert got == convert.from_msg(spec, msg) == d
     with pytest.raises(ValueError, match='too short'):
         cdr.decode_demand(b'\x00\x01\x00\x00' + bytes(10))
+
+
+def test_demand_encoder_matches_rclpy_bytes():
+    from rclpy.serialization import serialize_message
+
+    spec = contract.TOPICS['pack_current_demand']
+    for d in (r.PackCurrentDemand(3_000_000_007, 150.5, 27.25), r.PackCurrentDemand(0, -40.0)):
+        raw = cdr.encode_demand(d.stamp_ns, d.current_a, d.twin_voltage_v)
+        ref = serialize_message(convert.to_msg(spec, d))
+        pad = {65, 66, 67}          # rclpy's padding after the location string's NUL
+        assert len(raw) == len(ref)
+        assert [b for i, b in enumerate(raw) if i not in pad] == \
+               [b for i, b in enumerate(ref) if i not in pad]
+        assert cdr.decode_demand(raw) == d or math.isnan(d.twin_voltage_v)
+        assert cdr.decode_demand(raw).current_a == d.current_a

@@ -114,6 +114,12 @@ def test_plausibility_current_budget_and_stuck():
     assert msgs[:5] == [''] * 5 and 'readings stuck at 19.5000 V' in msgs[5]
 
 
+def test_realtime_watchdog_is_the_bench_files():
+    bench = load_bench('emulated')
+    assert CoreSettings.from_bench(bench, lockstep=False).watchdog_periods == 50
+    assert CoreSettings.from_bench(bench, lockstep=True).watchdog_periods == 2000
+
+
 def test_watchdog_counts_io_periods():
     w = CommandWatchdog(periods=5, period_ns=1_000_000)
     assert not w.check(10**9)                            # not armed
@@ -204,9 +210,11 @@ def test_core_scpi_bench_and_watchdog(core, emu):
     s = run(core, 50, demand_a=111.0 * 1.5)[-1]
     assert s.i_load == pytest.approx(emu.pack_state()['i_load'], abs=0.01)   # readback error
     assert s.i_sim == pytest.approx(s.i_load * 111, rel=1e-9)
-    core.watchdog.last_ns -= 51 * core.period_ns          # as if 51 periods passed, no command
+    # lockstep: at least 2 s of wall time (the bench file says 50 periods)
+    assert core.watchdog.periods == 2000
+    core.watchdog.last_ns -= core.watchdog.timeout_ns + 1  # as if 2 s passed without a command
     trip = core.check_watchdog()
-    assert trip.health == WATCHDOG and 'no command for 50 I/O periods (50 ms)' in trip.reason
+    assert trip.health == WATCHDOG and 'no command for 2000 I/O periods (2000 ms)' in trip.reason
     assert trip.safe_state_problems == []
     assert emu.load_state()[:2] == (False, 0.0)
     assert run(core, 1)[0].load_on is False                # no I/O after a trip

@@ -85,7 +85,7 @@ def test_loop_and_sigterm_mid_run_leaves_the_load_off(emu, node_process, rclpy_n
 
 
 def test_lost_sim_trips_the_watchdog(emu, node_process, rclpy_node):
-    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true', watchdog_periods=0),
+    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true', watchdog_periods=50),
                         name='bridge')
     proc.wait_for_output(r'^HAIL_BRIDGE_READY', timeout=30)
     sim = Sim(rclpy_node)

@@ -31,23 +31,25 @@ def _status(current_a: float, load_on: bool) -> int:
     return STATUS_CHARGING if current_a < 0 else STATUS_DISCHARGING
 
 
-def decode_battery_loop(raw: bytes) -> tuple[int, float, float, float]:
-    """(stamp_ns, voltage, current as on the wire (negative = discharge), temperature)."""
-    if len(raw) < 4 + 12 + 28:
+def decode_battery_loop(raw: bytes) -> tuple[int, float, float, float, int, int]:
+    """(stamp_ns, voltage, current as on the wire (negative = discharge), temperature,
+    power_supply_status, power_supply_health)."""
+    if len(raw) < 4 + 12 + 32:
         raise ValueError(f'BatteryState CDR too short: {len(raw)} bytes')
     e = '<' if raw[1] == 1 else '>'
     sec, nsec, flen = struct.unpack_from(e + 'iII', raw, 4)
     off = 12 + flen
     off += (-off) % 4
     voltage, temperature, current = struct.unpack_from(e + 'fff', raw, 4 + off)
-    return sec * 1_000_000_000 + nsec, voltage, current, temperature
+    status, health = raw[4 + off + 28], raw[4 + off + 29]
+    return sec * 1_000_000_000 + nsec, voltage, current, temperature, status, health
 
 
 def decode_demand(raw: bytes):
     """A PackCurrentDemand record from its serialized BatteryState."""
     from hail_msgs_py.records import PackCurrentDemand
 
-    stamp, voltage, current, _t = decode_battery_loop(raw)
+    stamp, voltage, current, _t, _s, _h = decode_battery_loop(raw)
     return PackCurrentDemand(stamp, -float(current), float(voltage))
 
 
@@ -57,6 +59,7 @@ def _frame(frame: bytes) -> bytes:
 
 
 _FB_FRAME = _frame(b'test_pack')
+_DEMAND_FRAME = _frame(b'sim')
 # two empty float32 arrays, then two empty strings (length 1: the NUL; the first padded to 4)
 _FB_TAIL = struct.pack('<III', 0, 0, 1) + b'\x00' * 4 + struct.pack('<I', 1) + b'\x00'
 _FLOATS = struct.Struct('<fffffffBBBB')
@@ -72,4 +75,16 @@ def encode_feedback(stamp_ns: int, voltage_v: float, current_a: float, temperatu
         _LE_HEADER, struct.pack('<iI', sec, nsec), _FB_FRAME,
         _FLOATS.pack(voltage_v, temperature_c, -current_a, NAN, NAN, NAN, NAN,
                      _status(current_a, load_on), int(health), TECHNOLOGY_LION, 1),
+        _FB_TAIL))
+
+
+def encode_demand(stamp_ns: int, current_a: float, twin_voltage_v: float = NAN) -> bytes:
+    """Serialized BatteryState of a PackCurrentDemand (as convert.py; health left UNKNOWN)."""
+    if stamp_ns < 0:
+        raise ValueError(f'negative stamp {stamp_ns} ns')
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return b''.join((
+        _LE_HEADER, struct.pack('<iI', sec, nsec), _DEMAND_FRAME,
+        _FLOATS.pack(twin_voltage_v, NAN, -current_a, NAN, NAN, NAN, NAN,
+                     _status(current_a, True), 0, TECHNOLOGY_LION, 1),
         _FB_TAIL))

@@ -63,7 +63,7 @@ class DemandPump:
         if not prof_path:
             return self._loop()
         import cProfile
-        prof = cProfile.Profile()
+        prof = cProfile.Profile(time.thread_time)     # CPU of this thread, not wall time
         try:
             prof.runcall(self._loop)
         finally:

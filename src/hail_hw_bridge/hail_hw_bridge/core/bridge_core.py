@@ -28,6 +28,7 @@ from .scaling import PackScaling
 
 # PackHealth values (same numbers as sensor_msgs/BatteryState and hail_msgs_py.records)
 GOOD, OVERHEAT, DEAD, OVERVOLTAGE, UNSPEC_FAILURE, WATCHDOG = 1, 2, 3, 4, 5, 7
+LOCKSTEP_WATCHDOG_S = 2.0
 HEALTH_NAMES = {1: 'GOOD', 2: 'OVERHEAT', 3: 'DEAD', 4: 'OVERVOLTAGE', 5: 'UNSPEC_FAILURE',
                 7: 'WATCHDOG_TIMER_EXPIRE'}
 
@@ -115,9 +116,14 @@ class CoreSettings:
         supply_a = bench.supply.current_a if bench.supply else 0.0
         upper = c.load_upper_limit_a or seed_upper_limit(supply_a)
         ld = bench.load
+        wd = bench.watchdog_periods
+        if lockstep:
+            # lockstep runs in sim time: the sim may legitimately pause in wall time (a snapshot,
+            # a slow step); the watchdog then only catches a sim that is gone (2 s of wall time)
+            wd = max(wd, int(round(LOCKSTEP_WATCHDOG_S / bench.io_period_s)))
         return cls(
             io_period_s=bench.io_period_s, median_window=bench.median_window,
-            watchdog_periods=bench.watchdog_periods,
+            watchdog_periods=wd,
             min_test_current_a=c.min_test_current_a, max_test_current_a=c.max_test_current_a,
             slew_a_per_s=c.slew_a_per_s, quantum_a=c.quantum_a, load_upper_limit_a=upper,
             load_limits=LoadLimits(current_range_a=ld.range_a or upper,
