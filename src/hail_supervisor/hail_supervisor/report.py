@@ -36,6 +36,7 @@ def load_bag_series(bag: Path) -> dict:
     """The bag's loop, telemetry, logger and event streams as arrays / lists."""
     names = {t.name: k for k, t in contract.TOPICS.items()}
     demands, feedback, logger, test_pack, twin, events, diags = {}, {}, [], [], [], [], []
+    sim_pack = []
     for topic, _, _, msg in read_bag(bag):
         key = names.get(topic)
         if key is None:
@@ -49,6 +50,8 @@ def load_bag_series(bag: Path) -> dict:
             logger.append((rec.stamp_ns, rec.voltage_v, rec.current_a))
         elif key == 'test_pack_state':
             test_pack.append((rec.stamp_ns, rec.voltage_v, rec.current_a, rec.temperature_c))
+        elif key == 'sim_pack_state':
+            sim_pack.append((rec.stamp_ns, rec.voltage_v, rec.current_a, rec.soc))
         elif key == 'twin_pack_state':
             twin.append((rec.stamp_ns, rec.voltage_v, rec.current_a, rec.soc))
         elif key == 'events':
@@ -66,6 +69,7 @@ def load_bag_series(bag: Path) -> dict:
         'logger': np.array(sorted(logger), dtype=float).reshape(-1, 3),
         'test_pack': np.array(sorted(test_pack), dtype=float).reshape(-1, 4),
         'twin': np.array(sorted(twin), dtype=float).reshape(-1, 4),
+        'sim_pack': np.array(sorted(sim_pack), dtype=float).reshape(-1, 4),
         'events': events,
         'sim_diagnostics': diags[-1] if diags else None,
     }
@@ -105,6 +109,8 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
     t = s['t']
     period = float(np.median(np.diff(t))) if len(t) > 1 else float('nan')
     sim_time = float(t[-1] + period) if len(t) else 0.0
+    if not len(t) and len(s['sim_pack']):  # a pure run: no loop exchanges, the sim's telemetry
+        sim_time = float(s['sim_pack'][-1, 0] * 1e-9)
     rows, charge_rows = [], []
     hail_j = float(np.sum(s['v_hail'] * s['i_demand']) * period) if len(t) else math.nan
     sim = pure_simulation(run['trial_path'], run['fidelity'], sim_time) if sim_time > 0 else None
