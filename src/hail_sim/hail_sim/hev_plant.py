@@ -25,7 +25,7 @@ import numpy as np
 from . import hev_kernel as K
 from .battery import X_SOC, X_TEMP, cell_ocv
 from .config import ResolvedTrial
-from .plant import Plant, SimulationError, Snapshot
+from .plant import Plant, Snapshot
 
 
 class HevPeriodOutputs:
@@ -226,22 +226,11 @@ class HevPlant(Plant):
         return int(self.XI[K.XI_NSHIFT])
 
     # stepping ------------------------------------------------------------------------------
-    def advance_io_period(self, n_periods: int = 1, external_pack_voltage=None) -> HevPeriodOutputs:
-        n = int(n_periods)
-        if n < 1:
-            raise ValueError('n_periods must be >= 1')
-        if n > self._buf.shape[0]:
-            self._buf = np.zeros((n, K.N_OUT))
-            self._ext = np.full(n, np.nan)
-        ext = self._ext[:n]
-        if external_pack_voltage is None:
-            ext[:] = np.nan
-        else:
-            ext[:] = external_pack_voltage
-            if not np.all(np.isfinite(ext)) or np.any(ext <= 0.0):
-                raise ValueError('external_pack_voltage must be finite and positive')
-        self.XI[K.XI_STATUS] = K.ST_OK
-        done = K.advance_periods(
+    kernel = K
+    outputs_class = HevPeriodOutputs
+
+    def _run_kernel(self, n: int, ext: np.ndarray) -> int:
+        return K.advance_periods(
             self.mode,
             self.P,
             self.CP,
@@ -257,13 +246,3 @@ class HevPlant(Plant):
             self._bx,
             self._bxi,
         )
-        st = int(self.XI[K.XI_STATUS])
-        if st not in (K.ST_OK, K.ST_SOC_STOP):
-            raise SimulationError(
-                f'{K.STATUS_TEXT[st]} at t = {self.t:.6f} s (step {self.step_index}); '
-                'the plant holds the last good state',
-                st,
-                self.t,
-                HevPeriodOutputs(self._buf[:done]),
-            )
-        return HevPeriodOutputs(self._buf[:done])

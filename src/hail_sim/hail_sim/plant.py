@@ -227,22 +227,13 @@ class Plant:
         }
 
     # stepping ------------------------------------------------------------------------------
-    def advance_io_period(self, n_periods: int = 1, external_pack_voltage=None) -> PeriodOutputs:
-        n = int(n_periods)
-        if n < 1:
-            raise ValueError('n_periods must be >= 1')
-        if n > self._buf.shape[0]:
-            self._buf = np.zeros((n, K.N_OUT))
-            self._ext = np.full(n, np.nan)
-        ext = self._ext[:n]
-        if external_pack_voltage is None:
-            ext[:] = np.nan
-        else:
-            ext[:] = external_pack_voltage
-            if not np.all(np.isfinite(ext)) or np.any(ext <= 0.0):
-                raise ValueError('external_pack_voltage must be finite and positive')
-        self.XI[K.XI_STATUS] = K.ST_OK
-        done = K.advance_periods(
+    # Subclasses (the HEV plant) set their kernel module and outputs class and override
+    # _run_kernel; buffer handling, input checks and failure reporting stay here, once.
+    kernel = K
+    outputs_class = PeriodOutputs
+
+    def _run_kernel(self, n: int, ext: np.ndarray) -> int:
+        return K.advance_periods(
             self.mode,
             self.P,
             self.CP,
@@ -263,13 +254,31 @@ class Plant:
             self._bx,
             self._bxi,
         )
-        st = int(self.XI[K.XI_STATUS])
-        if st not in (K.ST_OK, K.ST_SOC_STOP):
+
+    def advance_io_period(self, n_periods: int = 1, external_pack_voltage=None) -> PeriodOutputs:
+        kern = self.kernel
+        n = int(n_periods)
+        if n < 1:
+            raise ValueError('n_periods must be >= 1')
+        if n > self._buf.shape[0]:
+            self._buf = np.zeros((n, kern.N_OUT))
+            self._ext = np.full(n, np.nan)
+        ext = self._ext[:n]
+        if external_pack_voltage is None:
+            ext[:] = np.nan
+        else:
+            ext[:] = external_pack_voltage
+            if not np.all(np.isfinite(ext)) or np.any(ext <= 0.0):
+                raise ValueError('external_pack_voltage must be finite and positive')
+        self.XI[kern.XI_STATUS] = kern.ST_OK
+        done = self._run_kernel(n, ext)
+        st = int(self.XI[kern.XI_STATUS])
+        if st not in (kern.ST_OK, kern.ST_SOC_STOP):
             raise SimulationError(
-                f'{K.STATUS_TEXT[st]} at t = {self.t:.6f} s (step {self.step_index}); '
+                f'{kern.STATUS_TEXT[st]} at t = {self.t:.6f} s (step {self.step_index}); '
                 'the plant holds the last good state',
                 st,
                 self.t,
-                PeriodOutputs(self._buf[:done]),
+                self.outputs_class(self._buf[:done]),
             )
-        return PeriodOutputs(self._buf[:done])
+        return self.outputs_class(self._buf[:done])
