@@ -16,9 +16,11 @@ lint: setup
 test: lint
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-# The main job: see the README for what it runs and what it writes.
+# The main job: a short HAIL trial on the emulated bench (see the README); writes $(OUT)/bag and
+# $(OUT)/report. A previous $(OUT) is moved aside, never overwritten.
 demo: setup
-	$(VENV)/bin/hail-sim run config/trials/uuv_lwv_3kt_demo.yaml --out $(OUT)
+	@if [ -e $(OUT) ]; then mv $(OUT) $(OUT).$$(date +%Y%m%d-%H%M%S); fi
+	$(VENV)/bin/hail trial uuv_lwv_3kt_hail_demo --bench emulated --timing lockstep --duration 60 --out $(OUT)
 
 bench: setup
 	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -5,7 +5,6 @@ import os
 import signal
 import socket
 import sys
-from importlib import resources
 from pathlib import Path
 
 import pytest
@@ -15,16 +14,6 @@ from harness import wait_until
 from hail_supervisor.bag import bag_custom_data, read_bag
 
 TRIAL = 'uuv_lwv_3kt_demo'
-
-
-@pytest.fixture
-def lockstep_bench(tmp_path):
-    """The emulated bench with a command watchdog suited to lockstep (seconds, not 50 ms)."""
-    bench = yaml.safe_load((resources.files('hail_sim') / 'config' / 'benches' / 'emulated.yaml').read_text())
-    bench['watchdog_periods'] = 5000
-    path = tmp_path / 'bench.yaml'
-    path.write_text(yaml.safe_dump(bench))
-    return path
 
 
 def hail_trial(node_process, out, *args):
@@ -56,9 +45,9 @@ def _pids_alive(out: Path) -> list[int]:
     return alive
 
 
-def test_lockstep_trial_writes_bag_and_report(node_process, tmp_path, lockstep_bench):
+def test_lockstep_trial_writes_bag_and_report(node_process, tmp_path):
     out = tmp_path / 'run'
-    proc = hail_trial(node_process, out, '--bench', str(lockstep_bench), '--duration', '20')
+    proc = hail_trial(node_process, out, '--bench', 'emulated', '--duration', '20')
     assert proc.wait_exit(240) == 0, proc.output_tail()
     run, gone = children_gone(out)
     assert gone and run['outcome'] == 'complete' and 'mission duration reached' in run['reason']
@@ -92,9 +81,9 @@ def _emulator_control(out: Path, command: str) -> None:
         s.sendall(command.encode() + b'\n')
 
 
-def test_over_temperature_ends_in_the_safe_state_with_the_reason(node_process, tmp_path, lockstep_bench):
+def test_over_temperature_ends_in_the_safe_state_with_the_reason(node_process, tmp_path):
     out = tmp_path / 'run'
-    proc = hail_trial(node_process, out, '--bench', str(lockstep_bench), '--duration', '60')
+    proc = hail_trial(node_process, out, '--bench', 'emulated', '--duration', '60')
     proc.wait_for_output(r'supervisor\.start', 120)
     wait_until(lambda: sim_started(out), 60, 'the sim to start')
     _emulator_control(out, 'EMUL:FAULT:OTEMP 47')
@@ -110,9 +99,9 @@ def test_over_temperature_ends_in_the_safe_state_with_the_reason(node_process, t
     assert events, run['events']
 
 
-def test_ctrl_c_stops_safely_and_still_reports(node_process, tmp_path, lockstep_bench):
+def test_ctrl_c_stops_safely_and_still_reports(node_process, tmp_path):
     out = tmp_path / 'run'
-    proc = hail_trial(node_process, out, '--bench', str(lockstep_bench), '--duration', '120')
+    proc = hail_trial(node_process, out, '--bench', 'emulated', '--duration', '120')
     wait_until(lambda: sim_started(out), 120, 'the sim to start')
     proc.send_signal(signal.SIGINT)
     assert proc.wait_exit(120) == 130, proc.output_tail()
