@@ -5,6 +5,7 @@ import os
 import signal
 import socket
 import sys
+from importlib import resources
 from pathlib import Path
 
 import pytest
@@ -112,3 +113,31 @@ def test_ctrl_c_stops_safely_and_still_reports(node_process, tmp_path):
     assert kinds.index('operator.safe_stop') < kinds.index('shutdown.bridge') < kinds.index('shutdown.bag')
     assert (out / 'report' / 'report.md').exists()
     assert 'bag closed' in (out / 'logs' / 'recorder.log').read_text()
+
+
+def test_killed_sim_is_restarted_from_its_snapshot_and_the_trial_completes(node_process, tmp_path):
+    """Pure realtime run: kill the sim mid-trial; the supervisor reports it lost, the runner restarts
+    it from the latest snapshot, and the trial ends exactly where an uninterrupted run ends."""
+    trial = yaml.safe_load((resources.files('hail_sim') / 'config' / 'trials' / f'{TRIAL}.yaml').read_text())
+    trial['limits'] = {'stale_after': '0.5 s', 'lost_after': '1.5 s'}
+    path = tmp_path / 'trial.yaml'
+    path.write_text(yaml.safe_dump(trial))
+    out = tmp_path / 'run'
+    proc = node_process([sys.executable, '-m', 'hail_supervisor.cli', 'trial', str(path), '--out', str(out),
+                         '--fidelity', 'averaged', '--no-progress', '--bench', 'none', '--timing', 'realtime',
+                         '--duration', '12', '--snapshot-period', '1'], name='hail-trial')
+    wait_until(lambda: len(list((out / 'snapshots').glob('snapshot_*.npz'))) >= 4, 60, 'four snapshots')
+    sim_pid = json.loads(wait_until(lambda: [ln for ln in proc.lines if '"sim_pid"' in ln], 5, 'pid')[0])
+    os.kill(sim_pid['sim_pid'], signal.SIGKILL)
+    assert proc.wait_exit(120) == 0, proc.output_tail()
+    run = json.loads((out / 'run.json').read_text())
+    assert run['outcome'] == 'complete' and run['restarts'] == 1
+    assert run['sim']['resumed_from'] and run['sim']['periods'] == 1200
+    from hail_sim.config import load_trial
+    from hail_sim.plant import Plant
+    from hail_sim.sim_loop import SimLoop
+    ref = SimLoop(Plant(load_trial(path), 'averaged'), hail=False, duration_s=12.0)
+    while ref.advance(100) is not None:
+        pass
+    assert run['sim']['charge_c'] == ref.energies()['charge_c']  # bit-identical to an unbroken run
+    assert any(e[1] == 'limit.lost_sim' for e in run['events'])

@@ -181,7 +181,8 @@ class TrialRunner:
             m = br.wait_for_output(r'HAIL_BRIDGE_(READY|CONFIGURE_FAILED|EXIT)', t)
             if m.group(1) != 'READY':
                 raise TrialError(f'the bridge did not start: {br.output_tail(5)}')
-        self._node('sim', 'hail_sim.sim_node', self._sim_params(resume=False))
+        sim = self._node('sim', 'hail_sim.sim_node', self._sim_params(resume=False))
+        print(json.dumps({'sim_pid': sim.pid}), flush=True)
 
     def stop_all(self) -> None:
         """Everything still running, stopped by PID: bridge before emulator, in reverse order."""
@@ -236,6 +237,7 @@ class TrialRunner:
         self.procs[f'sim_run{self.restarts}'] = old
         self._say(f'restarting the sim from {snaps[-1].name} (restart {self.restarts})')
         self.procs['sim'] = self._node('sim', 'hail_sim.sim_node', self._sim_params(resume=True))
+        print(json.dumps({'sim_pid': self.procs['sim'].pid}), flush=True)
 
     def run(self) -> int:
         from rclpy.executors import SingleThreadedExecutor
