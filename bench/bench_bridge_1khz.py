@@ -75,12 +75,24 @@ def sim_standin(duration_s: float, period_s: float, out_path: str, priority: int
         from hail_sim.realtime import request_realtime
         realtime = request_realtime(priority, lock_memory=False, freeze_gc=False)
     t0 = pc()
-    for k in range(n):
+    skipped = 0
+    k = -1
+    while True:
+        k += 1
+        if k >= n:
+            break
         target = t0 + k * period_s
         now = pc()
         if target > now:
             time.sleep(target - now)       # no busy wait: the 2 cores are shared
         now = pc()
+        if now - target > period_s:        # as the sim's realtime loop: skip missed periods,
+            behind = int((now - target) / period_s)   # never burst to catch up
+            skipped += behind
+            k += behind
+            if k >= n:
+                break
+            target = t0 + k * period_s
         late.append(now - target)
         stamp = (k + 1) * period_ns
         current = 111.0 + 40.0 * ((k // 250) % 2) + 5.0 * ((k % 20) / 20.0)
@@ -101,6 +113,7 @@ def sim_standin(duration_s: float, period_s: float, out_path: str, priority: int
         'publish_lateness_ms': {'median': pct(late, 0.5) * 1e3, 'p99': pct(late, 0.99) * 1e3,
                                 'max': max(late) * 1e3},
         'wall_s': pc() - t0,
+        'standin_skipped_periods': skipped,
         'standin_realtime': realtime,
     }
     with open(out_path, 'w') as f:
@@ -128,6 +141,8 @@ def main(argv=None) -> int:
                          'sim stand-in (0 = normal scheduling)')
     ap.add_argument('--nice', type=int, default=-10,
                     help='nice increment for the three processes (the host is shared; 0 = none)')
+    ap.add_argument('--watchdog-periods', type=int, default=0,
+                    help="bridge watchdog in I/O periods (0 = the bench file's, 50)")
     ap.add_argument('--json')
     ap.add_argument('--role', default='main', help=argparse.SUPPRESS)
     ap.add_argument('--out', help=argparse.SUPPRESS)
@@ -170,7 +185,8 @@ def main(argv=None) -> int:
                         '-p', f'bench:={args.bench}', '-p', f'emulator_endpoints:={ready}',
                         '-p', 'auto_start:=true', '-p', 'sim_series:=7',
                         '-p', 'sim_parallel:=111',
-                        '-p', f'realtime_priority:={args.priority}'], 'bridge')
+                        '-p', f'realtime_priority:={args.priority}',
+                        '-p', f'watchdog_periods:={args.watchdog_periods}'], 'bridge')
         t_end = time.monotonic() + 60
         blog = os.path.join(tmp, 'bridge.log')
         while time.monotonic() < t_end:
@@ -217,6 +233,7 @@ def main(argv=None) -> int:
         res['bench'] = args.bench
         res['priority'] = args.priority
         res['nice'] = args.nice
+        res['watchdog_periods'] = args.watchdog_periods or 50
         ready_line = [ln for ln in log.splitlines() if ln.startswith('HAIL_BRIDGE_READY')]
         res['bridge_ready'] = json.loads(ready_line[0].split(' ', 1)[1]) if ready_line else None
         with open(ready) as f:

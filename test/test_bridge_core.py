@@ -118,6 +118,9 @@ def test_realtime_watchdog_is_the_bench_files():
     bench = load_bench('emulated')
     assert CoreSettings.from_bench(bench, lockstep=False).watchdog_periods == 50
     assert CoreSettings.from_bench(bench, lockstep=True).watchdog_periods == 2000
+    slow = CoreSettings.from_bench(bench, lockstep=False, io_period_s=0.5)   # a trial's 0.5 s
+    assert slow.io_period_s == 0.5 and slow.watchdog_periods == 50        # 25 s
+    assert CoreSettings.from_bench(bench, lockstep=True, io_period_s=0.5).watchdog_periods == 50
 
 
 def test_watchdog_counts_io_periods():

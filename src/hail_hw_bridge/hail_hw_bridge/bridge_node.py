@@ -127,15 +127,18 @@ class BridgeNode:
         srv.callback = guarded
 
     # ------------------------------------------------------------------ transitions
-    def _scaling(self):
+    def _trial_pack(self):
+        """(PackScaling, I/O period or None) from the trial, or from sim_series/sim_parallel."""
         from .core.scaling import PackScaling
 
         n, m = int(self.p['sim_series']), int(self.p['sim_parallel'])
+        io_period = None
         if self.p['trial']:
             from hail_sim.config import load_trial
-            pack = load_trial(self.p['trial']).vehicle.pack
-            n, m = pack.n_series, pack.m_parallel
-        return PackScaling(n, m, self.bench.test_series, self.bench.test_parallel)
+            trial = load_trial(self.p['trial'])
+            n, m = trial.vehicle.pack.n_series, trial.vehicle.pack.m_parallel
+            io_period = float(trial.io_period())
+        return PackScaling(n, m, self.bench.test_series, self.bench.test_parallel), io_period
 
     def on_configure(self):
         from .config import load_bench, read_endpoints
@@ -145,12 +148,14 @@ class BridgeNode:
         try:
             self.bench = load_bench(self.p['bench'])
             endpoints = read_endpoints(self.p['emulator_endpoints'])
-            settings = CoreSettings.from_bench(self.bench, lockstep=bool(self.p['lockstep']))
+            scaling, io_period = self._trial_pack()
+            settings = CoreSettings.from_bench(self.bench, lockstep=bool(self.p['lockstep']),
+                                               io_period_s=io_period)
             settings.first_command_timeout_s = float(self.p['first_command_timeout_s'])
             if int(self.p['watchdog_periods']) > 0:
                 settings.watchdog_periods = int(self.p['watchdog_periods'])
             inst = build_instruments(self.bench, endpoints, lockstep=bool(self.p['lockstep']))
-            self.core = BridgeCore(settings, self._scaling(), inst)
+            self.core = BridgeCore(settings, scaling, inst)
             self.core.configure()
         except Exception as exc:  # noqa: BLE001 - any failure: instruments off, FAILURE
             self.log.error(f'configure failed: {exc}')
@@ -161,7 +166,9 @@ class BridgeNode:
             return self.TCR.FAILURE
         self._emit('HAIL_BRIDGE_CONFIGURED', {'idn': self.core.idn, 'readback':
                                               self.core.readback,
-                                              'scaling': vars(self.core.scaling)})
+                                              'scaling': vars(self.core.scaling),
+                                              'io_period_s': self.core.s.io_period_s,
+                                              'watchdog_periods': self.core.s.watchdog_periods})
         return self.TCR.SUCCESS
 
     def on_activate(self):

@@ -111,18 +111,22 @@ class CoreSettings:
     first_command_timeout_s: float = 30.0
 
     @classmethod
-    def from_bench(cls, bench, lockstep: bool = False) -> 'CoreSettings':
+    def from_bench(cls, bench, lockstep: bool = False,
+                   io_period_s: float | None = None) -> 'CoreSettings':
+        """``io_period_s``: the trial's I/O period when known (the bench file's otherwise); the
+        watchdog counts periods of it."""
         c, lim, t = bench.command, bench.limits, bench.temperature
         supply_a = bench.supply.current_a if bench.supply else 0.0
         upper = c.load_upper_limit_a or seed_upper_limit(supply_a)
         ld = bench.load
+        period = io_period_s or bench.io_period_s
         wd = bench.watchdog_periods
         if lockstep:
             # lockstep runs in sim time: the sim may legitimately pause in wall time (a snapshot,
             # a slow step); the watchdog then only catches a sim that is gone (2 s of wall time)
-            wd = max(wd, int(round(LOCKSTEP_WATCHDOG_S / bench.io_period_s)))
+            wd = max(wd, int(round(LOCKSTEP_WATCHDOG_S / period)))
         return cls(
-            io_period_s=bench.io_period_s, median_window=bench.median_window,
+            io_period_s=period, median_window=bench.median_window,
             watchdog_periods=wd,
             min_test_current_a=c.min_test_current_a, max_test_current_a=c.max_test_current_a,
             slew_a_per_s=c.slew_a_per_s, quantum_a=c.quantum_a, load_upper_limit_a=upper,
