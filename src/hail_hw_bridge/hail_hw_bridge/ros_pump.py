@@ -53,6 +53,11 @@ class DemandPump:
         return self
 
     def _run(self) -> None:
+        try:                            # an OS-level thread name: per-thread CPU in /proc, top -H
+            import ctypes
+            ctypes.CDLL(None).prctl(15, b'hail-pump', 0, 0, 0)   # PR_SET_NAME
+        except Exception:  # noqa: BLE001
+            pass
         if self.realtime_priority > 0:   # this thread only (Linux: per-thread scheduling)
             from hail_sim.realtime import request_realtime
             self.realtime = request_realtime(self.realtime_priority, lock_memory=False,
