@@ -258,8 +258,16 @@ def test_lockstep_time_advances_the_emulated_pack(emu):
     load.close()
 
 
-def test_realtime_mode_and_the_2s_logger():
-    with EmulatorProcess(['--logger-period', '0.2']) as e:
+def test_realtime_mode_the_2s_logger_and_a_given_port():
+    import socket
+    s = socket.socket()
+    s.bind(('127.0.0.1', 0))
+    port = s.getsockname()[1]
+    s.close()
+    with EmulatorProcess(['--logger-period', '0.2', '--port', f'logger={port}']) as e:
+        assert e.port('logger') == port
+        assert all(ep['tcp'] for ep in e.info['endpoints'].values())
+        assert e.info['host'] == '127.0.0.1'
         log = ScpiLink(VisaTransport(e.resource('logger')))
         deadline = time.monotonic() + 5
         while int(log.query('LOG:COUN?')) < 2 and time.monotonic() < deadline:
