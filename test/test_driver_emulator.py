@@ -268,6 +268,15 @@ def test_realtime_mode_the_2s_logger_and_a_given_port():
         assert e.port('logger') == port
         assert all(ep['tcp'] for ep in e.info['endpoints'].values())
         assert e.info['host'] == '127.0.0.1'
+        listening = {}                            # every listener is on loopback only
+        with open('/proc/net/tcp') as f:
+            for line in f.readlines()[1:]:
+                local, state = line.split()[1], line.split()[3]
+                if state == '0A':                 # LISTEN
+                    addr, p = local.split(':')
+                    listening[int(p, 16)] = addr
+        for ep in e.info['endpoints'].values():
+            assert listening[ep['tcp']] == '0100007F'
         log = ScpiLink(VisaTransport(e.resource('logger')))
         deadline = time.monotonic() + 5
         while int(log.query('LOG:COUN?')) < 2 and time.monotonic() < deadline:
