@@ -83,7 +83,7 @@ def test_recorder_node_records_every_message_and_metadata(rclpy_node, node_proce
     counts = {}
     _recorded_counts(rclpy_node, counts)
     spin_until(rclpy_node, lambda: all(p.subscription_count() for p in pubs.values()), 20, 'recorder subs')
-    n, batch = 200, 50  # bursts within the loop QoS depth (KEEP_LAST 100), as a 1 kHz loop would be
+    n, batch = 200, 50  # bursts of 50, as a loop publishing at its period would send them
     fb_name = contract.TOPICS['pack_feedback'].name
     for start in range(0, n, batch):
         for i in range(start, start + batch):

@@ -36,11 +36,14 @@ class QosSpec:
     depth: int
 
 
-# Loop messages: nothing may be lost (lockstep waits on every reply); bounded so a stalled peer
-# cannot grow memory without limit.
-QOS_LOOP = QosSpec(reliable=True, transient_local=False, depth=100)
-# Telemetry: reliable so the recorder keeps every sample.
-QOS_TELEMETRY = QosSpec(reliable=True, transient_local=False, depth=50)
+# Loop messages: nothing may be lost (lockstep waits on every reply, the recorder keeps every
+# exchange). KEEP_LAST on a reliable writer drops the oldest unacknowledged sample when a reader
+# lags by more than the depth, so the depth is the slack a slow reader (the recorder on a loaded
+# machine) gets: 1000 = 1 s at 1 kHz. Bounded so a stalled peer cannot grow memory without limit;
+# not KEEP_ALL, which would block the realtime loop behind a slow reader.
+QOS_LOOP = QosSpec(reliable=True, transient_local=False, depth=1000)
+# Telemetry: reliable, with the same slack for the recorder.
+QOS_TELEMETRY = QosSpec(reliable=True, transient_local=False, depth=500)
 # Events: late joiners (a monitor started mid-trial, a restarted recorder) get the history.
 QOS_EVENTS = QosSpec(reliable=True, transient_local=True, depth=200)
 # /diagnostics and /clock as ROS tools expect them (a reliable writer also serves the

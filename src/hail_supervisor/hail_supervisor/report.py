@@ -144,10 +144,13 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
             w.writeheader()
             w.writerows(table)
     plots = _plots(out, s, sim, test_scale, n_sim / bench_series, m_sim)
-    md = _markdown(rows[0], charge_rows[0], s, run, run_json, plots, period)
+    published = run_json.get('sim', {}).get('periods')
+    md = _markdown(rows[0], charge_rows[0], s, run, run_json, plots, period, published)
     (out / 'report.md').write_text(md)
-    (out / 'report.json').write_text(json.dumps({'energy': rows[0], 'charge': charge_rows[0],
-                                                 'unanswered_demands': s['unanswered']}, indent=2))
+    (out / 'report.json').write_text(json.dumps({
+        'energy': rows[0], 'charge': charge_rows[0], 'unanswered_demands': s['unanswered'],
+        'recorded_exchanges': int(len(t)), 'sim_exchanges': published,
+        'sim_own_hail_Wh': run_json.get('sim', {}).get('hail_j', math.nan) * wh}, indent=2))
     return out
 
 
@@ -198,7 +201,8 @@ def _fmt(v) -> str:
     return f'{v:.4f}' if isinstance(v, float) else str(v)
 
 
-def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[str], period: float) -> str:
+def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[str], period: float,
+              published) -> str:
     lines = [f"# HAIL trial report: {e['trial']}", '',
              f"Outcome: **{run_json.get('outcome', 'unknown')}** ({run_json.get('reason', '')}). "
              f"Bench: {run.get('bench')}, timing: {run.get('timing')}, imperfections: "
@@ -217,7 +221,11 @@ def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[
              '|---|---|---|---|---|---|',
              f"| {q['trial']} | {_fmt(q['Q_HAIL_C'])} | {_fmt(q['Q_logger_C'])} | {_fmt(q['Q_Sim_C'])} | "
              f"{_fmt(q['err_HAIL_vs_Sim_pct'])} | {_fmt(q['err_logger_vs_Sim_pct'])} |", '',
-             f"Loop exchanges: {len(s['t'])} answered, {s['unanswered']} unanswered.", '',
+             f"Loop exchanges in the bag: {len(s['t'])} answered, {s['unanswered']} unanswered"
+             + (f"; the sim made {published}" if published is not None else '') + '.'
+             + (' **The bag misses exchanges: the table above is computed from what was recorded; '
+                f"the sim's own HAIL energy is {run_json['sim']['hail_j'] / 3600:.4f} Wh.**"
+                if published is not None and published != len(s['t']) else ''), '',
              '## Timing', '']
     d = s['sim_diagnostics']
     if d is not None:
