@@ -31,8 +31,9 @@ def main():
                              text=True, check=True)
         r = json.loads(out.stdout)
         s = r['stats']
+        g = r['got']
         label = ('default scheduling' if mode == 'default' else
-                 f"{r['got']['scheduler']}, mlockall={r['got']['mlockall']}, cpu {r['got']['affinity']}, gc frozen")
+                 f"{g['scheduler']}, mlockall={g['mlockall']}, cpu {g['affinity']}, gc frozen")
         print(f"| {label} | {s['p50_us']:.1f} | {s['p99_us']:.1f} | {s['p999_us']:.1f} | "
               f"{s['max_us']:.1f} | {s['overruns']} | {s['missed_periods']} |")
 
