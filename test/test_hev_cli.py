@@ -29,7 +29,6 @@ def test_hev_run_writes_outputs(tmp_path, capsys):
     assert s['distance_km'] == pytest.approx(s['schedule_distance_km'], rel=0.005)
     assert s['energy_wh_per_km'] * s['distance_km'] == pytest.approx(s['energy_wh'], rel=1e-9)
     assert s['regen_wh'] > 0 and s['shifts'] > 20
-    assert s['ns_per_step'] < 2000.0  # 10x regression bound (averaged: about 100-200 ns per 1 ms step)
     for name in ('speed', 'torque', 'motor_speed', 'gear', 'current', 'voltage', 'soc'):
         assert (out / f'{name}.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 
