@@ -34,6 +34,9 @@ def test_hev_run_writes_outputs(tmp_path, capsys):
 
 
 def test_hev_switching_short_run(tmp_path, capsys):
+    # compile (or load) the kernel first: the timing bound below is for stepping, not compiling
+    assert cli.main(['run', 'hev_ftp75', '--out', str(tmp_path / 'warm'), '--duration', '0.01',
+                     '--no-progress', '--no-plots']) == 0
     out = tmp_path / 'sw'
     rc = cli.main(['run', 'hev_ftp75', '--out', str(out), '--duration', '30', '--no-progress', '--no-plots'])
     assert rc == 0
