@@ -82,21 +82,25 @@ def _emulator_control(out: Path, command: str) -> None:
         s.sendall(command.encode() + b'\n')
 
 
-def test_over_temperature_ends_in_the_safe_state_with_the_reason(node_process, tmp_path):
+@pytest.mark.parametrize('fault, health', [('EMUL:FAULT:OTEMP 47', 'OVERHEAT'),
+                                           ('EMUL:FAULT:OVOLT 22.5', 'OVERVOLTAGE')])
+def test_injected_limit_violation_ends_in_the_safe_state_with_the_reason(node_process, tmp_path, fault,
+                                                                          health):
     out = tmp_path / 'run'
     proc = hail_trial(node_process, out, '--bench', 'emulated', '--duration', '60')
     proc.wait_for_output(r'supervisor\.start', 120)
     wait_until(lambda: sim_started(out), 60, 'the sim to start')
-    _emulator_control(out, 'EMUL:FAULT:OTEMP 47')
+    _emulator_control(out, fault)
     assert proc.wait_exit(240) == 3, proc.output_tail()  # a failed trial
     run, gone = children_gone(out)
     assert gone and run['outcome'] == 'failed'
     assert not _pids_alive(out)
     bridge_log = (out / 'logs' / 'bridge.log').read_text()
-    assert 'OVERHEAT' in bridge_log
+    assert health in bridge_log
     md = (out / 'report' / 'report.md').read_text()
-    assert 'OVERHEAT' in md and 'shutdown.bridge' in md
-    events = [e for e in run['events'] if e[1] in ('limit.bridge_trip', 'limit.temperature')]
+    assert health in md and 'shutdown.bridge' in md
+    events = [e for e in run['events'] if e[1] in ('limit.bridge_trip', 'limit.temperature',
+                                                   'limit.cell_voltage')]
     assert events, run['events']
 
 
