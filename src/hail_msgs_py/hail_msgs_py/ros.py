@@ -90,3 +90,33 @@ def parse_node_args(prog: str, description: str, parameters: dict[str, str], arg
     parser = argparse.ArgumentParser(prog=prog, description=description, epilog=epilog,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     return parser.parse_args(own), full
+
+
+def run_node(prog: str, doc: str, parameters: dict[str, str], build, argv=None) -> int:
+    """The main() of a HAIL node process, one way for every node.
+
+    `build(rclpy)` returns the node object: `.spin()`, `.exit_code`, `.node`, and optionally
+    `.on_interrupt()` (SIGINT/SIGTERM arrived; returns the exit code to use). A failure while
+    building (a bad trial, parameter or snapshot) is printed naming the problem, exit code 2; one
+    while running, exit code 3.
+    """
+    import sys
+    _, full = parse_node_args(prog, doc, parameters, argv)
+    rclpy = init(full)
+    obj = None
+    code = 3
+    try:
+        obj = build(rclpy)
+        obj.spin()
+        code = obj.exit_code
+    except shutdown_exceptions():
+        handler = getattr(obj, 'on_interrupt', None)
+        code = handler() if handler else 3
+    except Exception as e:  # noqa: BLE001 - named on stderr, non-zero exit
+        print(f'{prog}: {type(e).__name__}: {e}', file=sys.stderr, flush=True)
+        code = 2 if obj is None else 3
+    finally:
+        if obj is not None:
+            obj.node.destroy_node()
+        rclpy.try_shutdown()
+    return code

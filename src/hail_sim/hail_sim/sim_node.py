@@ -24,13 +24,7 @@ import time
 
 from hail_msgs_py import contract
 from hail_msgs_py import records as r
-from hail_msgs_py.ros import (
-    RecordPublisher,
-    create_record_subscription,
-    init,
-    parse_node_args,
-    shutdown_exceptions,
-)
+from hail_msgs_py.ros import RecordPublisher, create_record_subscription, run_node
 
 from .sim_loop import FINISH_BRIDGE, FINISH_ERROR, SimLoop
 
@@ -443,6 +437,11 @@ class SimNode:
         for pub in self.pub.values():
             pub.publisher.wait_for_all_acked(Duration(seconds=2.0))
 
+    def on_interrupt(self) -> int:
+        if not self.done.is_set():
+            self._finish('interrupted (SIGINT/SIGTERM)')
+        return self.exit_code
+
     def _spin_executor(self, executor) -> None:
         while not self.done.is_set():
             try:
@@ -452,26 +451,7 @@ class SimNode:
 
 
 def main(argv=None) -> int:
-    _, full = parse_node_args('sim_node', __doc__.split('\n')[0], PARAMETERS, argv)
-    rclpy = init(full)
-    sim = None
-    code = EXIT_FAILED
-    try:
-        sim = SimNode(rclpy)
-        sim.spin()
-        code = sim.exit_code
-    except shutdown_exceptions():
-        if sim is not None and not sim.done.is_set():
-            sim._finish('interrupted (SIGINT/SIGTERM)')
-        code = EXIT_OK if sim is None else sim.exit_code
-    except Exception as e:  # a bad trial, parameter or snapshot: say which, exit non-zero
-        print(f'hail_sim: {type(e).__name__}: {e}', file=sys.stderr, flush=True)
-        code = 2
-    finally:
-        if sim is not None:
-            sim.node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node('hail_sim', __doc__.split('\n')[0], PARAMETERS, SimNode, argv)
 
 
 if __name__ == '__main__':

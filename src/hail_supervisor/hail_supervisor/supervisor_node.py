@@ -21,8 +21,7 @@ import time
 
 from hail_msgs_py import contract
 from hail_msgs_py import records as r
-from hail_msgs_py.ros import (RecordPublisher, create_record_subscription, init, parse_node_args,
-                              shutdown_exceptions)
+from hail_msgs_py.ros import RecordPublisher, create_record_subscription, run_node
 
 from .limits import Action, LimitEvent, LimitMonitor, LimitsConfig
 
@@ -188,26 +187,12 @@ class Supervisor:
             executor.spin_once(timeout_sec=0.1)
         executor.shutdown()
 
+    def on_interrupt(self) -> int:
+        return self.exit_code if self.done.is_set() else EXIT_FAILED
+
 
 def main(argv=None) -> int:
-    _, full = parse_node_args('supervisor', __doc__.split('\n')[0], PARAMETERS, argv)
-    rclpy = init(full)
-    sup = None
-    code = EXIT_FAILED
-    try:
-        sup = Supervisor(rclpy)
-        sup.spin()
-        code = sup.exit_code
-    except shutdown_exceptions():
-        code = EXIT_FAILED if sup is None or not sup.done.is_set() else sup.exit_code
-    except Exception as e:  # a bad trial or limits section: say which
-        print(f'hail_supervisor: {type(e).__name__}: {e}', file=sys.stderr, flush=True)
-        code = 2
-    finally:
-        if sup is not None:
-            sup.node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node('hail_supervisor', __doc__.split('\n')[0], PARAMETERS, Supervisor, argv)
 
 
 if __name__ == '__main__':
