@@ -145,3 +145,22 @@ def test_killed_sim_is_restarted_from_its_snapshot_and_the_trial_completes(node_
         pass
     assert run['sim']['charge_c'] == ref.energies()['charge_c']  # bit-identical to an unbroken run
     assert any(e[1] == 'limit.lost_sim' for e in run['events'])
+
+
+def test_lost_bridge_fails_the_trial_without_hanging(node_process, tmp_path):
+    out = tmp_path / 'run'
+    proc = hail_trial(node_process, out, '--bench', 'emulated', '--duration', '120')
+    wait_until(lambda: sim_started(out), 120, 'the sim to start')
+    m = wait_until(lambda: [ln for ln in (out / 'logs' / 'bridge.log').read_text().splitlines()
+                            if ln.startswith('HAIL_BRIDGE_READY')], 60, 'the bridge')
+    assert m
+    import subprocess
+    pid = int(subprocess.run(['pgrep', '-f', f'params-file {out}/params/bridge.yaml'], capture_output=True,
+                             text=True).stdout.split()[0])
+    os.kill(pid, signal.SIGKILL)  # a crash: no exit path runs (a real bench relies on its hardware trip)
+    assert proc.wait_exit(120) == 3, proc.output_tail()
+    run, gone = children_gone(out)
+    assert gone and run['outcome'] == 'failed' and not _pids_alive(out)
+    kinds = [e[1] for e in run['events']]
+    assert 'limit.lost_bridge' in kinds or 'trial.sim_finished' in kinds
+    assert 'shutdown.bag' in kinds and (out / 'report' / 'report.md').exists()
