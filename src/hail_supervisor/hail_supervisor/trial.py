@@ -318,12 +318,11 @@ class TrialRunner:
         return 0 if self.outcome == 'complete' else 3
 
     def _sim_result(self) -> dict:
-        for name in sorted(n for n in self.procs if n.startswith('sim')):
-            for line in reversed(self.procs[name].lines):
-                if line.startswith('HAIL_SIM_RESULT '):
-                    if name == 'sim':
-                        return json.loads(line.split(' ', 1)[1])
-                    break
+        """The last sim process's result line (after restarts, the run that finished)."""
+        sim = self.procs.get('sim')
+        for line in reversed(sim.lines if sim else []):
+            if line.startswith('HAIL_SIM_RESULT '):
+                return json.loads(line.split(' ', 1)[1])
         return {}
 
     def _safe_stop(self, executor, node) -> None:
