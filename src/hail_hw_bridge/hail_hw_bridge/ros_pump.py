@@ -103,6 +103,8 @@ class DemandPump:
                     next_idle = now + period
                     idle()
         except BaseException as exc:  # noqa: BLE001 - reported to the node, which goes safe
+            if self._stop.is_set() or not self.node.context.ok():
+                return  # SIGINT/SIGTERM or shutdown invalidated the handles: a normal end
             self.error = exc
             if self.on_error is not None:
                 self.on_error(exc)
