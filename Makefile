@@ -11,7 +11,7 @@ setup:
 	@bash tools/setup_venv.sh
 
 lint: setup
-	$(VENV)/bin/ruff check src test bench tools
+	$(VENV)/bin/ruff check src test bench tools examples
 
 test: lint
 	$(PY) -m pytest $(PYTEST_ARGS)

@@ -129,7 +129,7 @@ TOPICS: dict[str, TopicSpec] = {t.key: t for t in (
     TopicSpec(
         'events', '/hail/supervisor/events', 'diagnostic_msgs/msg/DiagnosticArray',
         r.DiagnosticsReport, QOS_EVENTS, 'event', SUPERVISOR_NODE,
-        'Supervisor events: limit warnings and trips, shutdown steps, snapshots, restarts.',
+        'Supervisor events: limit warnings and trips, operator commands, shutdown steps, restarts.',
         (('status[].level', 'OK/WARN/ERROR'), ('status[].name', 'event kind'),
          ('status[].message', 'human-readable reason'), ('status[].values', 'key/value detail'))),
     TopicSpec(
@@ -163,6 +163,12 @@ SERVICES: dict[str, ServiceSpec] = {s.key: s for s in (
                 'End the trial normally.'),
     ServiceSpec('safe_stop', '/hail/supervisor/safe_stop', 'std_srvs/srv/Trigger', SUPERVISOR_NODE,
                 'Operator safe stop: bridge to the safe state first, then the sim, then the bag.'),
+    ServiceSpec('operator_pause', '/hail/supervisor/pause', 'std_srvs/srv/SetBool', SUPERVISOR_NODE,
+                'Operator pause (data=true) / resume (data=false): forwarded to the sim, the reply '
+                'is the sim\'s confirmation, both recorded as events.'),
+    ServiceSpec('operator_snapshot', '/hail/supervisor/snapshot', 'std_srvs/srv/Trigger',
+                SUPERVISOR_NODE, 'Operator snapshot now: forwarded to the sim, the path recorded as an '
+                'event.'),
     ServiceSpec('close_bag', '/hail/recorder/close', 'std_srvs/srv/Trigger', RECORDER_NODE,
                 'Close the bag (the last step of a shutdown) and exit.'),
 )}

@@ -40,12 +40,13 @@ class RecordPublisher:
         return self.publisher.get_subscription_count()
 
 
-def create_record_subscription(node, topic: str | TopicSpec, callback: Callable, **kwargs):
-    """Subscribes to a contract topic; `callback` receives the decoded record."""
+def create_record_subscription(node, topic: str | TopicSpec, callback: Callable, qos=None, **kwargs):
+    """Subscribes to a contract topic; `callback` receives the decoded record. `qos` (a QoSProfile)
+    overrides the contract's, e.g. best effort for a monitor that must not slow the writers."""
     spec = _spec(topic)
     return node.create_subscription(
         convert.message_class(spec), spec.name, lambda msg: callback(convert.from_msg(spec, msg)),
-        qos_profile(spec.qos), **kwargs)
+        qos if qos is not None else qos_profile(spec.qos), **kwargs)
 
 
 def init(args=None):

@@ -10,7 +10,11 @@ plant's pack runs alongside as the twin). Timing:
   deterministic, /clock published, a reply timeout ends the run ("bridge lost");
 - `realtime`: absolute deadlines on a dedicated thread with the best scheduling the host grants;
   a late reply holds the last voltage (a missed exchange); overrun policy continue/hold/trip.
-Services /hail/sim/snapshot, /hail/sim/pause, /hail/sim/stop. On finishing it prints one line
+Services /hail/sim/snapshot, /hail/sim/pause, /hail/sim/stop. While paused the plant stands still,
+the demand is 0 A (lockstep: a 0 A keep-alive for the pending period every PAUSED_TICK_S, so the
+bridge's command watchdog stays fed; its replies are not used) and the telemetry is repeated every
+PAUSED_TICK_S wall seconds, so a live view and the supervisor's silence checks still see the node.
+On finishing it prints one line
 `HAIL_SIM_RESULT {json}` and exits 0 (duration, SOC stop, stop request) or 3 (bridge trip,
 simulation error, lost bridge, overrun trip).
 """
@@ -54,6 +58,7 @@ PARAMETERS = {
 }
 
 EXIT_OK, EXIT_FAILED = 0, 3
+PAUSED_TICK_S = 0.1  # wall seconds between telemetry repeats (and keep-alives) while paused
 
 
 class SimNode:
@@ -132,6 +137,7 @@ class SimNode:
         node.create_service(Trigger, contract.SERVICES['stop'].name, self._srv_stop)
         node.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, self._publish_diagnostics)
         self.paused = False
+        self.last_paused_tick = 0.0
         self.started = False
         self.done = threading.Event()
         self.exit_code = EXIT_OK
@@ -240,12 +246,7 @@ class SimNode:
             result['scheduling'] = self.rt_got
         print('HAIL_SIM_RESULT ' + json.dumps(result), flush=True)
         # the supervisor ends the trial on this (bridge to safe state, then the bag)
-        entry = r.StatusEntry(r.Level.OK if self.exit_code == EXIT_OK else r.Level.ERROR,
-                              f'{contract.SIM_NODE}: loop', result['reason'], self.rt.trial.name,
-                              (('finished', 'true'), ('exit_code', str(self.exit_code)),
-                               ('sim_time_s', f"{result['sim_time_s']:.6f}"),
-                               ('soc', f"{result['soc']:.6f}")))
-        self.pub['diagnostics'].publish(r.DiagnosticsReport(self.loop.stamp_ns, (entry,)))
+        self.pub['diagnostics'].publish(r.DiagnosticsReport(self.loop.stamp_ns, (self._loop_status(result),)))
         self.log.info(f'finished: {result["reason"]}')
         self.done.set()
 
@@ -257,7 +258,10 @@ class SimNode:
         if not self.started or self.done.is_set():
             return
         if self.paused:
-            self.held_fb = fb
+            # the first reply is the real one (to the demand sent before the pause); later ones
+            # answer keep-alives and only feed the bridge's watchdog
+            if self.held_fb is None and fb.stamp_ns == self.loop.LI[0]:
+                self.held_fb = fb
             return
         self._lockstep_step(fb)
 
@@ -290,7 +294,10 @@ class SimNode:
             else:
                 self.pub['pack_current_demand'].publish(demand)
             return
-        if not self.paused and time.monotonic() - self.last_progress > self.p['reply_timeout_s']:
+        if self.paused:
+            self._paused_tick(keepalive=self.hail)
+            return
+        if time.monotonic() - self.last_progress > self.p['reply_timeout_s']:
             self._finish(
                 f'bridge lost: no reply to the demand at {self.loop.LI[0] / 1e9:.3f} s sim '
                 f'time within {self.p["reply_timeout_s"]} s',
@@ -306,6 +313,7 @@ class SimNode:
             executor.spin_once(timeout_sec=0.0)
             if self.paused:
                 executor.spin_once(timeout_sec=0.05)
+                self._paused_tick(keepalive=False)
                 continue
             if self.loop.finished or self.loop.advance(chunk) is None:
                 self._finish()
@@ -338,6 +346,8 @@ class SimNode:
                 if action == 'trip':
                     self._finish(f'overrun trip: {policy.tripped_reason}', failed=True)
                     break
+                if self.paused:
+                    self._paused_tick(keepalive=False)
                 if self.paused or action == 'hold':
                     pending = self.loop.pending_demand()
                     if self.hail and pending is not None:
@@ -363,6 +373,17 @@ class SimNode:
             if self.rt_got:
                 release_realtime()
 
+    def _paused_tick(self, keepalive: bool) -> None:
+        now = time.monotonic()
+        if now - self.last_paused_tick < PAUSED_TICK_S:
+            return
+        self.last_paused_tick = now
+        self._publish_telemetry()
+        pending = self.loop.pending_demand() if keepalive else None
+        if pending is not None:
+            self.pub['pack_current_demand'].publish(
+                r.PackCurrentDemand(pending.stamp_ns, 0.0, pending.twin_voltage_v))
+
     # -- services and diagnostics ----------------------------------------------------------------
     def _srv_snapshot(self, req, resp):
         if self.store is None:
@@ -372,8 +393,12 @@ class SimNode:
         return resp
 
     def _srv_pause(self, req, resp):
+        if self.done.is_set():
+            resp.success, resp.message = False, f'the run has finished ({self.loop.finish_text})'
+            return resp
         was = self.paused
         self.paused = bool(req.data)
+        self.last_paused_tick = 0.0
         if was and not self.paused:
             self.last_progress = time.monotonic()
             if self.held_fb is not None and self.timing == 'lockstep':
@@ -381,6 +406,7 @@ class SimNode:
                 self._lockstep_step(fb)
         resp.success = True
         resp.message = f'{"paused" if self.paused else "running"} at {self.loop.plant.t:.3f} s sim time'
+        self._publish_diagnostics()  # live views see the new state now, not up to 1 s later
         return resp
 
     def _srv_stop(self, req, resp):
@@ -389,12 +415,21 @@ class SimNode:
         return resp
 
     def _publish_diagnostics(self) -> None:
+        self.pub['diagnostics'].publish(r.DiagnosticsReport(self.loop.stamp_ns, (self._loop_status(),)))
+
+    def _loop_status(self, final: dict | None = None) -> r.StatusEntry:
+        """The 'hail_sim: loop' status; `final` (the result) marks the last one, finished=true."""
         loop = self.loop
+        state = ('finished' if final or self.done.is_set() else 'paused' if self.paused
+                 else 'running' if self.started else 'waiting for readers')
         values = [
+            ('state', state),
+            ('trial', self.rt.trial.name),
             ('mode', self.p['mode']),
             ('timing', self.timing),
             ('period', str(loop.period)),
             ('sim_time_s', f'{loop.plant.t:.6f}'),
+            ('duration_s', f'{loop.n_periods * loop.period_ns * 1e-9:.6f}'),
             ('soc', f'{loop.plant.soc:.6f}'),
             ('paused', str(self.paused)),
             ('missed_exchanges', str(self.missed_exchanges)),
@@ -408,10 +443,12 @@ class SimNode:
             ]
             values.append(('scheduler', str(self.rt_got.get('scheduler', 'default'))))
         level = r.Level.OK if not self.missed_exchanges else r.Level.WARN
-        entry = r.StatusEntry(
-            level, f'{contract.SIM_NODE}: loop', loop.finish_text, self.rt.trial.name, tuple(values)
-        )
-        self.pub['diagnostics'].publish(r.DiagnosticsReport(loop.stamp_ns, (entry,)))
+        message = loop.finish_text
+        if final:
+            values += [('finished', 'true'), ('exit_code', str(final['exit_code']))]
+            level = r.Level.OK if final['exit_code'] == EXIT_OK else r.Level.ERROR
+            message = final['reason']
+        return r.StatusEntry(level, f'{contract.SIM_NODE}: loop', message, self.rt.trial.name, tuple(values))
 
     # -- main ------------------------------------------------------------------------------------
     def spin(self) -> None:

@@ -2,15 +2,19 @@
 
     hail trial <trial.yaml|name> [--bench emulated|none|<bench>] [--timing lockstep|realtime] [--out DIR]
     hail report <run dir>
+    hail monitor [--format live|json] [--exit-on-end]
+    hail command pause|resume|snapshot|safe-stop
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 
 def main(argv=None) -> int:
+    t0 = time.monotonic()  # the monitor reports how long it took to show data
     ap = argparse.ArgumentParser(prog='hail', description='HAIL trials and reports')
     sub = ap.add_subparsers(dest='cmd', required=True)
     t = sub.add_parser('trial', help='run a trial (nodes as processes), record a bag, write a report')
@@ -28,12 +32,20 @@ def main(argv=None) -> int:
     t.add_argument('--snapshot-period', type=float, default=0.0, help='sim seconds between snapshots')
     t.add_argument('--no-progress', action='store_true')
     t.add_argument('--no-report', action='store_true')
+    from .monitor_node import add_arguments
+    add_arguments(sub)
     r = sub.add_parser('report', help='build the report of a run directory')
     r.add_argument('run_dir')
     args = ap.parse_args(argv)
     if args.cmd == 'trial':
         from .trial import main_trial
         return main_trial(args)
+    if args.cmd == 'monitor':
+        from .monitor_node import run_monitor
+        return run_monitor(args, t0)
+    if args.cmd == 'command':
+        from .monitor_node import run_command
+        return run_command(args)
     from .report import build_report
     out = build_report(args.run_dir)
     print(f'report: {out / "report.md"}')

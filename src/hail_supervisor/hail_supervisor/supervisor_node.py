@@ -10,7 +10,12 @@ sim reports it finished, it runs the shutdown sequence once: the bridge to its s
 (lifecycle deactivate), then the sim (/hail/sim/stop), then the bag (/hail/recorder/close), each
 step reported as an event, and exits 0 (trial complete) or 3 (trial failed). A lost sim with the
 `restart` action is reported as an event for the trial runner, which owns the processes.
-/hail/supervisor/safe_stop is the operator's safe stop.
+
+Operator commands (`hail command`, `hail monitor`) come here, not to the sim, so each one is
+checked against the trial's state and recorded: /hail/supervisor/safe_stop, /hail/supervisor/pause
+(SetBool) and /hail/supervisor/snapshot (Trigger) forward to the sim and publish the request and
+the sim's confirmation as `operator.*` events. /diagnostics once a second: the limits in force, the
+age of each watched source and the shutdown state.
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ class Supervisor:
     def __init__(self, rclpy):
         from rclpy.callback_groups import ReentrantCallbackGroup
         from rclpy.node import Node
-        from std_srvs.srv import Trigger
+        from std_srvs.srv import SetBool, Trigger
 
         self.rclpy = rclpy
         self.node = node = Node(contract.SUPERVISOR_NODE)
@@ -76,7 +81,19 @@ class Supervisor:
                           else self._handle(self.monitor.check_silence(now())))
         node.create_service(Trigger, contract.SERVICES['safe_stop'].name, self._srv_safe_stop,
                             callback_group=self.group)
+        node.create_service(SetBool, contract.SERVICES['operator_pause'].name, self._srv_pause,
+                            callback_group=self.group)
+        node.create_service(Trigger, contract.SERVICES['operator_snapshot'].name, self._srv_snapshot,
+                            callback_group=self.group)
+        self.diagnostics = RecordPublisher(node, 'diagnostics')
+        node.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, self._publish_diagnostics)
+        self.paused = False
+        self.sequence_reason = ''
         self._clients = {}
+        # made now, not at the first command: matching a new client takes about 0.1 s
+        for key, srv_type in (('pause', SetBool), ('snapshot', Trigger), ('stop', Trigger),
+                              ('close_bag', Trigger)):
+            self._client(srv_type, contract.SERVICES[key].name)
         self._event('supervisor.start', r.Level.OK, f'supervising with limits {cfg.model_dump(mode="json")}',
                     (('watch', ','.join(watch)),))
 
@@ -118,19 +135,75 @@ class Supervisor:
         self._start_sequence('operator safe stop', failed=True)
         return resp
 
+    def _forward(self, key: str, srv_type, request, what: str):
+        """An operator command: refused once the trial is ending, else forwarded to the sim.
+        Returns (success, message); the request and the outcome become events (so the bag has
+        them): operator.<what>, then operator.<what>.done or .failed."""
+        self._event(f'operator.{what}', r.Level.OK, f'{what} requested by the operator')
+        if self.sequence_started.is_set():
+            ok, msg = False, f'refused: the trial is shutting down ({self.sequence_reason})'
+        else:
+            res, err = self._call(srv_type, contract.SERVICES[key].name, request)
+            ok, msg = (bool(res.success), res.message) if res is not None else (False, f'sim: {err}')
+        self._event(f'operator.{what}.done' if ok else f'operator.{what}.failed',
+                    r.Level.OK if ok else r.Level.WARN, msg)
+        return ok, msg
+
+    def _srv_pause(self, req, resp):
+        from std_srvs.srv import SetBool
+        pause = bool(req.data)
+        resp.success, resp.message = self._forward('pause', SetBool, SetBool.Request(data=pause),
+                                                   'pause' if pause else 'resume')
+        if resp.success:
+            self.paused = pause
+        return resp
+
+    def _srv_snapshot(self, req, resp):
+        from std_srvs.srv import Trigger
+        resp.success, resp.message = self._forward('snapshot', Trigger, Trigger.Request(), 'snapshot')
+        return resp
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        mon = self.monitor
+        ages = tuple((f'{src}_silent_s', f'{now - mon.last_seen[src]:.3f}' if mon.started.get(src)
+                      else 'not heard yet') for src in mon.watched)
+        state = ('shutting down' if self.sequence_started.is_set() and not self.done.is_set()
+                 else 'done' if self.done.is_set() else 'paused' if self.paused else 'supervising')
+        tripped = sorted(k for k in mon.latched if not k.startswith(('stale_', 'soc_start')))
+        level = r.Level.ERROR if tripped else (r.Level.WARN if mon.latched else r.Level.OK)
+        limits = tuple((k, str(v)) for k, v in self.cfg.model_dump(mode='json', exclude={'actions'}).items())
+        actions = tuple((f'action_{k}', str(v)) for k, v in self.cfg.actions.model_dump(mode='json').items())
+        entries = (
+            r.StatusEntry(level, f'{contract.SUPERVISOR_NODE}: limits',
+                          f'{state}; latched: {", ".join(sorted(mon.latched)) or "none"}', 'hail_supervisor',
+                          (('state', state), ('latched', ','.join(sorted(mon.latched))),
+                           ('reason', self.sequence_reason)) + limits + actions),
+            r.StatusEntry(r.Level.OK if not any(k.startswith(('stale_', 'lost_')) for k in mon.latched)
+                          else r.Level.WARN, f'{contract.SUPERVISOR_NODE}: links',
+                          'watched sources', 'hail_supervisor', ages),
+        )
+        self.diagnostics.publish(r.DiagnosticsReport(self.node.get_clock().now().nanoseconds, entries))
+
     # -- the shutdown sequence -------------------------------------------------------------------
     def _start_sequence(self, reason: str, failed: bool) -> None:
         if self.sequence_started.is_set():
             return
+        self.sequence_reason = reason
         self.sequence_started.set()
         self.exit_code = EXIT_FAILED if failed else EXIT_COMPLETE
         threading.Thread(target=self._sequence, args=(reason, failed), daemon=True).start()
 
-    def _call(self, srv_type, name: str, request):
-        """Blocking service call from the sequence thread (the executor completes the future)."""
+    def _client(self, srv_type, name: str):
         cli = self._clients.get(name)
         if cli is None:
             cli = self._clients[name] = self.node.create_client(srv_type, name, callback_group=self.group)
+        return cli
+
+    def _call(self, srv_type, name: str, request):
+        """Blocking service call from a sequence or service thread (the executor completes the
+        future)."""
+        cli = self._client(srv_type, name)
         if not cli.wait_for_service(timeout_sec=self.timeout):
             return None, f'{name} not available'
         fut = cli.call_async(request)
@@ -181,7 +254,7 @@ class Supervisor:
 
     def spin(self) -> None:
         from rclpy.executors import MultiThreadedExecutor
-        executor = MultiThreadedExecutor(num_threads=2)
+        executor = MultiThreadedExecutor(num_threads=3)
         executor.add_node(self.node)
         while not self.done.is_set():
             executor.spin_once(timeout_sec=0.1)
