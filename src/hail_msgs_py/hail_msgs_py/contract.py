@@ -46,9 +46,11 @@ QOS_LOOP = QosSpec(reliable=True, transient_local=False, depth=1000)
 QOS_TELEMETRY = QosSpec(reliable=True, transient_local=False, depth=500)
 # Events: late joiners (a monitor started mid-trial, a restarted recorder) get the history.
 QOS_EVENTS = QosSpec(reliable=True, transient_local=True, depth=200)
-# /diagnostics and /clock as ROS tools expect them (a reliable writer also serves the
-# best-effort /clock reader of rclpy's TimeSource).
-QOS_DIAGNOSTICS = QosSpec(reliable=True, transient_local=False, depth=10)
+# /diagnostics: reliable, and transient local so a late joiner (a monitor started mid-trial) gets
+# every node's last reports at once instead of up to a second later; such a writer still serves
+# the volatile readers ROS tools use. /clock as ROS tools expect it (a reliable writer also serves
+# the best-effort /clock reader of rclpy's TimeSource).
+QOS_DIAGNOSTICS = QosSpec(reliable=True, transient_local=True, depth=5)
 QOS_CLOCK = QosSpec(reliable=True, transient_local=False, depth=10)
 
 

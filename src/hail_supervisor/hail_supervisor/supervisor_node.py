@@ -207,11 +207,11 @@ class Supervisor:
         if not cli.wait_for_service(timeout_sec=self.timeout):
             return None, f'{name} not available'
         fut = cli.call_async(request)
-        deadline = time.monotonic() + self.timeout
-        while not fut.done():
-            if time.monotonic() > deadline:
-                return None, f'{name}: no reply within {self.timeout} s'
-            time.sleep(0.005)
+        done = threading.Event()
+        fut.add_done_callback(lambda _f: done.set())
+        if not done.wait(self.timeout):
+            cli.remove_pending_request(fut)
+            return None, f'{name}: no reply within {self.timeout} s'
         return fut.result(), ''
 
     def _bridge_safe(self) -> tuple[bool, str]:
