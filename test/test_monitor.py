@@ -162,6 +162,7 @@ def test_monitor_and_operator_commands_on_a_live_trial(node_process, tmp_path):
     bridge = diag['hail_bridge: instruments']
     assert bridge['state'] == 'active' or bridge['state'] == 'inactive'
     assert any(k.endswith('_idn') and v for k, v in bridge.items())  # instrument identity
+    assert int(bridge['demands']) >= 1000 and float(bridge['last_demand_age_s']) < 5.0  # link health
     assert int(diag['hail_recorder: bag']['/hail/sim/pack_state']) > 100
     limits = diag['hail_supervisor: limits']
     assert float(limits['soc_stop']) == 0.2 and float(limits['cell_voltage_max']) == 4.2

@@ -104,6 +104,7 @@ class BridgeNode:
         self._next_telemetry = 0
         self._trip_reported = False
         self.n_demands = 0
+        self.last_demand_at: float | None = None  # monotonic s: link health in the diagnostics
         self.exit_info: dict = {}
 
     # ------------------------------------------------------------------ guard (rclpy 7.1.6)
@@ -248,6 +249,7 @@ class BridgeNode:
         if core is None:
             return
         self.n_demands += 1
+        self.last_demand_at = time.monotonic()
         if self.n_demands == self.p['test_raise_after_demands']:
             raise RuntimeError(f'test hook: raising in the demand path at demand {self.n_demands}')
         s = core.step(d.stamp_ns, d.current_a)
@@ -288,6 +290,8 @@ class BridgeNode:
             for d in self.core.diagnostics():
                 vals = dict(d['values'])
                 vals['demands'] = str(self.n_demands)
+                vals['last_demand_age_s'] = (f'{time.monotonic() - self.last_demand_at:.3f}'
+                                             if self.last_demand_at is not None else 'none yet')
                 entries.append(r.StatusEntry(level=r.Level(d['level']), name=d['name'],
                                              message=d['message'], hardware_id=self.bench.name,
                                              values=tuple(vals.items())))
