@@ -257,6 +257,7 @@ class BridgeNode:
         # the contract's PackFeedback, serialized directly (cdr.py; same mapping as convert.py)
         self._feedback_pub.publish(encode_feedback(d.stamp_ns, s.v_sim, s.i_sim, s.temperature_c,
                                                    int(health), s.load_on))
+        self.pub['pack_feedback'].count += 1
         if d.stamp_ns >= self._next_telemetry and not math.isnan(s.v_raw):
             self._next_telemetry = d.stamp_ns + self.telemetry_ns
             self.pub['test_pack_state'].publish(r.PackState(
@@ -330,6 +331,8 @@ class BridgeNode:
             except Exception as exc:  # noqa: BLE001
                 problems = [f'shutdown: {exc}']
         self.exit_info = {'why': why, 'safe_state_problems': problems, 'demands': self.n_demands,
+                          'published': {p.spec.name: p.count for k, p in self.pub.items()
+                                        if k != 'diagnostics'},
                           'trip': (None if self.core is None or self.core.trip is None
                                    else {'health': self.core.trip.name,
                                          'reason': self.core.trip.reason})}

@@ -32,9 +32,11 @@ class RecordPublisher:
         self.spec = _spec(topic)
         self.publisher = node.create_publisher(
             convert.message_class(self.spec), self.spec.name, qos_profile(self.spec.qos))
+        self.count = 0  # messages published: the report compares them with the bag's
 
     def publish(self, record) -> None:
         self.publisher.publish(convert.to_msg(self.spec, record))
+        self.count += 1
 
     def subscription_count(self) -> int:
         return self.publisher.get_subscription_count()

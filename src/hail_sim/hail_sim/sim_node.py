@@ -50,7 +50,7 @@ PARAMETERS = {
     'grace_s': 'realtime: startup grace period, wall seconds (default 1)',
     'realtime_priority': 'SCHED_FIFO priority to ask for, 0 = do not ask (default 80)',
     'realtime_cpu': 'CPU to pin the realtime thread to, -1 = no pinning',
-    'min_state_subscribers': 'start only when /hail/sim/pack_state has this many readers (recorder, '
+    'min_state_subscribers': 'start only when /hail/sim/pack_state has this many reliable readers (recorder, '
                              'supervisor...; default 0)',
     'min_demand_subscribers': 'hail: start only when the demand topic has this many readers (default 1: '
                               'the bridge; 2 with a recorder)',
@@ -159,13 +159,22 @@ class SimNode:
         )
 
     # -- shared ----------------------------------------------------------------------------------
+    def _reliable_readers(self, key: str) -> int:
+        """Matched readers that must not miss anything: reliable ones, so a best-effort monitor
+        started before the trial does not stand in for the recorder."""
+        from rclpy.qos import ReliabilityPolicy
+        pub = self.pub[key]
+        infos = self.node.get_subscriptions_info_by_topic(pub.spec.name)
+        reliable = sum(1 for i in infos if i.qos_profile.reliability == ReliabilityPolicy.RELIABLE)
+        return min(reliable, pub.subscription_count())
+
     def _readers_ready(self) -> bool:
         """Nothing is published before every expected reader (bridge, recorder) is matched: a
         bag must hold the first period too."""
-        if self.pub['sim_pack_state'].subscription_count() < self.p['min_state_subscribers']:
+        if self._reliable_readers('sim_pack_state') < self.p['min_state_subscribers']:
             return False
         if self.hail:
-            if self.pub['pack_current_demand'].subscription_count() < self.p['min_demand_subscribers']:
+            if self._reliable_readers('pack_current_demand') < self.p['min_demand_subscribers']:
                 return False
             if not self.node.count_publishers(contract.TOPICS['pack_feedback'].name):
                 return False
@@ -240,6 +249,8 @@ class SimNode:
             'missed_exchanges': self.missed_exchanges,
             'last_snapshot': self.last_snapshot,
             'resumed_from': self.resumed_from,
+            # per topic, this process only (a restarted sim counts from its restart)
+            'published': {p.spec.name: p.count for k, p in self.pub.items() if k != 'diagnostics'},
         }
         if self.rt_loop is not None:
             result['timing_stats'] = self.rt_loop.stats()

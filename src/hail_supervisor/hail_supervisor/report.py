@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +74,27 @@ def load_bag_series(bag: Path) -> dict:
         'events': events,
         'sim_diagnostics': diags[-1] if diags else None,
     }
+
+
+def message_counts(bag: Path, run_json: dict) -> list[dict]:
+    """Per topic: messages recorded in the bag, and published where the publisher reported its
+    count (the sim's result line, the bridge's exit line; a restarted sim counts from its
+    restart, so its topics are left without a published figure)."""
+    from rosbags.rosbag2 import Reader
+    recorded: dict[str, int] = {}
+    with Reader(bag) as reader:
+        for c in reader.connections:
+            recorded[c.topic] = recorded.get(c.topic, 0) + c.msgcount
+    published: dict[str, int] = {}
+    if not run_json.get('restarts'):
+        published.update(run_json.get('sim', {}).get('published', {}))
+    published.update(run_json.get('bridge', {}).get('published', {}))
+    rows = []
+    for name in sorted(set(recorded) | set(published)):
+        pub, rec = published.get(name), recorded.get(name, 0)
+        rows.append({'topic': name, 'published': pub, 'recorded': rec,
+                     'missing': None if pub is None else pub - rec})
+    return rows
 
 
 def pure_simulation(trial_path: str, fidelity: str, duration_s: float) -> dict:
@@ -145,9 +167,11 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
             w.writerows(table)
     plots = _plots(out, s, sim, test_scale, n_sim / bench_series, m_sim)
     published = run_json.get('sim', {}).get('periods')
-    md = _markdown(rows[0], charge_rows[0], s, run, run_json, plots, period, published)
+    counts = message_counts(bag, run_json)
+    md = _markdown(rows[0], charge_rows[0], s, run, run_json, plots, period, published, counts)
     (out / 'report.md').write_text(md)
     (out / 'report.json').write_text(json.dumps({
+        'messages': counts,
         'energy': rows[0], 'charge': charge_rows[0], 'unanswered_demands': s['unanswered'],
         'recorded_exchanges': int(len(t)), 'sim_exchanges': published,
         'sim_own_hail_Wh': run_json.get('sim', {}).get('hail_j', math.nan) * wh}, indent=2))
@@ -202,7 +226,7 @@ def _fmt(v) -> str:
 
 
 def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[str], period: float,
-              published) -> str:
+              published, counts: list[dict]) -> str:
     lines = [f"# HAIL trial report: {e['trial']}", '',
              f"Outcome: **{run_json.get('outcome', 'unknown')}** ({run_json.get('reason', '')}). "
              f"Bench: {run.get('bench')}, timing: {run.get('timing')}, imperfections: "
@@ -226,7 +250,13 @@ def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[
              + (' **The bag misses exchanges: the table above is computed from what was recorded; '
                 f"the sim's own HAIL energy is {run_json['sim']['hail_j'] / 3600:.4f} Wh.**"
                 if published is not None and published != len(s['t']) else ''), '',
-             '## Timing', '']
+             '## Messages published and recorded', '',
+             '| topic | published | recorded | missing |', '|---|---|---|---|']
+    for c in counts:
+        lines.append(f"| `{c['topic']}` | {'-' if c['published'] is None else c['published']} | "
+                     f"{c['recorded']} | {'-' if c['missing'] is None else c['missing']} |")
+    lines += ['', '"-": several publishers, or the publisher did not report its count.', '',
+              '## Timing', '']
     d = s['sim_diagnostics']
     if d is not None:
         lines += ['| quantity | value |', '|---|---|'] + [f'| {k} | {v} |' for k, v in d.values]
@@ -239,9 +269,11 @@ def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[
             lines += [f"Lateness p50 {ts['p50_us']:.1f} us, p99 {ts['p99_us']:.1f} us, max "
                       f"{ts['max_us']:.1f} us, overruns {ts['overruns']}; scheduling "
                       f"{sim_res.get('scheduling', {}).get('scheduler', 'default')}."]
-    lines += ['', '## Supervisor events', '', '| sim time [s] | level | event | message |',
-              '|---|---|---|---|']
+    # the supervisor stamps its events with wall time (it has no sim clock)
+    lines += ['', '## Supervisor events', '', '| UTC | level | event | message |', '|---|---|---|---|']
     for stamp, ev in s['events']:
-        lines.append(f'| {stamp * 1e-9:.3f} | {ev.level.name} | {ev.name} | {ev.message.replace("|", "/")} |')
+        utc = time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime(stamp // 10**9))
+        utc += f'.{stamp // 10**6 % 1000:03d}'
+        lines.append(f'| {utc} | {ev.level.name} | {ev.name} | {ev.message.replace("|", "/")} |')
     lines += ['', '## Plots', ''] + [f'![{p}]({p})' for p in plots]
     return '\n'.join(lines) + '\n'

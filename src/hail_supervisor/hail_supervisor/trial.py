@@ -307,6 +307,9 @@ class TrialRunner:
         sim_result = self._sim_result()
         if sim_result:
             summary['sim'] = sim_result
+        bridge_result = self._result_line('bridge', 'HAIL_BRIDGE_EXIT')
+        if bridge_result:
+            summary['bridge'] = bridge_result
         (self.dir / 'run.json').write_text(json.dumps(summary, indent=2))
         if self.opts.report and (self.dir / 'bag' / 'metadata.yaml').exists():
             from .report import build_report
@@ -319,9 +322,12 @@ class TrialRunner:
 
     def _sim_result(self) -> dict:
         """The last sim process's result line (after restarts, the run that finished)."""
-        sim = self.procs.get('sim')
-        for line in reversed(sim.lines if sim else []):
-            if line.startswith('HAIL_SIM_RESULT '):
+        return self._result_line('sim', 'HAIL_SIM_RESULT')
+
+    def _result_line(self, name: str, tag: str) -> dict:
+        proc = self.procs.get(name)
+        for line in reversed(proc.lines if proc else []):
+            if line.startswith(tag + ' '):
                 return json.loads(line.split(' ', 1)[1])
         return {}
 
