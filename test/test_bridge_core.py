@@ -236,6 +236,7 @@ def test_watchdog_first_command_timeout(core, emu):
 @pytest.mark.parametrize('fault,health,match', [
     ('EMUL:FAULT:OTEMP 46', OVERHEAT, 'at or above the 45 C trip'),
     ('EMUL:FAULT:OVOLT 3.0', OVERVOLTAGE, 'above the 21 V limit'),
+    ('EMUL:FAULT:UVOLT 5.5', DEAD, 'below the 15 V limit'),
     ('EMUL:FAULT:GARB daq', UNSPEC_FAILURE, 'not ASCII'),
     ('EMUL:FAULT:MUTE daq', UNSPEC_FAILURE, 'no reply within 500 ms'),
     ('EMUL:FAULT:DROP daq', UNSPEC_FAILURE, 'closed by the instrument|reset|Broken pipe|refused'),

@@ -92,8 +92,11 @@ def _emulator_control(out: Path, command: str) -> None:
 
 # An over-voltage is caught by whichever layer sees it first: the bridge's voltage limit
 # (OVERVOLTAGE) or the supply's own OVP, which the bridge reports as an instrument fault.
+# An under-voltage (the 5-cell test pack near 19.9 V drops to 14.4 V, 2.88 V a cell, below the
+# 3.0 V limit) is the bridge's DEAD or the supervisor's cell-voltage limit, whichever sees it first.
 @pytest.mark.parametrize('fault, health', [('EMUL:FAULT:OTEMP 47', ('OVERHEAT',)),
-                                           ('EMUL:FAULT:OVOLT 22.5', ('OVERVOLTAGE', 'UNSPEC_FAILURE'))])
+                                           ('EMUL:FAULT:OVOLT 22.5', ('OVERVOLTAGE', 'UNSPEC_FAILURE')),
+                                           ('EMUL:FAULT:UVOLT 5.5', ('DEAD', 'below 3 V'))])
 def test_injected_limit_violation_ends_in_the_safe_state_with_the_reason(node_process, tmp_path, fault,
                                                                           health):
     out = tmp_path / 'run'

@@ -88,7 +88,8 @@ class SupplyState:
 class Faults:
     stuck: bool = False
     otemp_c: float | None = None     # last forced pack temperature (informational)
-    ovolt_v: float = 0.0             # added to the pack terminal voltage (charger fault)
+    # added to the pack terminal voltage: > 0 a charger fault (OVOLT), < 0 a failing cell (UVOLT)
+    ovolt_v: float = 0.0
 
 
 @dataclass

@@ -506,6 +506,11 @@ def build_control_tree() -> CommandTree:
         v = number(c.params[0], 0.0, 100.0)
         _set(c, lambda bb: setattr(bb.faults, 'ovolt_v', v))
 
+    def uvolt(c):
+        c.nparams(1)
+        v = number(c.params[0], 0.0, 100.0)
+        _set(c, lambda bb: setattr(bb.faults, 'ovolt_v', -v))
+
     def clear(c):
         c.nparams(0)
         bench = b(c)
@@ -597,6 +602,7 @@ def build_control_tree() -> CommandTree:
     t.add('EMULator:FAULt:STUCk', stuck)
     t.add('EMULator:FAULt:OTEMp', otemp)
     t.add('EMULator:FAULt:OVOLt', ovolt)
+    t.add('EMULator:FAULt:UVOLt', uvolt)
     t.add('EMULator:FAULt:CLEar', clear)
     t.add('EMULator:LATency', latency)
     t.add('EMULator:IMPerfection', imp)
