@@ -139,7 +139,21 @@ def test_seed_imperfections_within_seed_bounds():
     for seed in range(20):
         imp = Imperfections.seed(Bench(BenchConfig(seed=seed, lockstep=True)).rng)
         assert abs(imp.cmd_gain) <= 0.045 and abs(imp.v_gain) <= 0.0025
-        assert abs(imp.v_offset_v) <= 0.040 and imp.quantum_a == 0.02
+        assert abs(imp.v_offset_v) <= 0.040 and imp.quantum_a == pytest.approx(6.0 / 2048)
+        assert abs(imp.cmd_offset_a) <= 0.0005
+
+
+def test_seed_current_error_is_on_the_test_packs_share():
+    """The supply carries 3 A of the load's current: the seed's +/-4.5 % bound applies to the
+    test pack's 31.5 mA, and the setpoint settles on 2.93 mA steps (not to 4.5 % of 3 A)."""
+    for seed in range(10):
+        b, s = load_session(bench=Bench(BenchConfig(lockstep=True, imperfections='seed', seed=seed)))
+        b.supply.voltage_v, b.supply.current_a, b.supply.output_on = 30.0, 3.0, True
+        s.execute('INP ON;CURR 3.0315')
+        b.changed()
+        i_pack = b.i_load - b.i_supply
+        assert b.i_supply == pytest.approx(3.0)
+        assert abs(i_pack - 0.0315) <= 0.045 * 0.0315 + 0.0005 + 6.0 / 4096 + 1e-9, (seed, i_pack)
 
 
 def test_lockstep_time_logger_and_save_restore_are_reproducible():

@@ -20,17 +20,24 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from hail_sim.battery import X_TEMP, PackModel
 
-# seed bounds (docs/instruments.md): command error up to +/-4.5 %, readback +/-0.25 % +/-40 mV
+# seed bounds (docs/instruments.md): test-pack current error up to +/-4.5 % (the seed's "current
+# source's +/-4.5 % error range"), readback +/-0.25 % +/-40 mV
 SEED_CMD_GAIN_MAX = 0.045
+SEED_CMD_OFFSET_MAX_A = 0.0005
+# the seed programs the load through a 12-bit +/-10 V D/A on its 6 A range: 6 A / 2048 steps
+SEED_QUANTUM_A = 6.0 / 2048
 SEED_READBACK_GAIN_MAX = 0.0025
 SEED_READBACK_OFFSET_MAX_V = 0.040
 
 
 @dataclass
 class Imperfections:
-    cmd_gain: float = 0.0            # actual = set * (1 + cmd_gain) + cmd_offset_a
+    # the test pack's current = commanded share * (1 + cmd_gain) + cmd_offset_a: an error on the
+    # pack's share, not on the whole load current (that includes the supply's 3 A, and a 4.5 %
+    # error of it would be 135 mA on a 32 mA pack current, against the seed's 0.1-3.2 % results)
+    cmd_gain: float = 0.0
     cmd_offset_a: float = 0.0
-    quantum_a: float = 0.0           # 0.02: the load settles on 20 mA steps
+    quantum_a: float = 0.0           # the load's setpoint steps (seed: the D/A's 2.93 mA)
     v_gain: float = 0.0              # readback V = V * (1 + v_gain) + v_offset_v
     v_offset_v: float = 0.0
     i_gain: float = 0.0
@@ -51,7 +58,8 @@ class Imperfections:
     def seed(cls, rng: np.random.Generator) -> 'Imperfections':
         """Draw within the seed's measured bounds; analog trims as appendix A implies."""
         u = lambda b: float(rng.uniform(-b, b))  # noqa: E731
-        return cls(cmd_gain=u(SEED_CMD_GAIN_MAX), cmd_offset_a=u(0.01), quantum_a=0.02,
+        return cls(cmd_gain=u(SEED_CMD_GAIN_MAX), cmd_offset_a=u(SEED_CMD_OFFSET_MAX_A),
+                   quantum_a=SEED_QUANTUM_A,
                    v_gain=u(SEED_READBACK_GAIN_MAX), v_offset_v=u(SEED_READBACK_OFFSET_MAX_V),
                    i_gain=u(0.002), i_offset_a=u(0.005), readback_noise_v=0.002,
                    adc_noise_v=0.002, spike_prob=0.01, spike_v=0.5)
@@ -199,7 +207,7 @@ class Bench:
         sp = min(max(sp, 0.0), ld.range_a)
         if self.imp.quantum_a > 0:
             sp = round(sp / self.imp.quantum_a) * self.imp.quantum_a
-        return max(0.0, sp * (1.0 + self.imp.cmd_gain) + self.imp.cmd_offset_a)
+        return max(0.0, sp)
 
     def supply_current(self, v_pack: float) -> float:
         s = self.supply
@@ -214,6 +222,9 @@ class Bench:
         v_oc = self.pack.open_circuit_voltage() + self.faults.ovolt_v
         i_sup = self.supply_current(v_oc)
         i_pack = i_load - i_sup
+        if i_load > 0 and (self.imp.cmd_gain or self.imp.cmd_offset_a):
+            i_pack = i_pack * (1.0 + self.imp.cmd_gain) + self.imp.cmd_offset_a
+            i_load = i_sup + i_pack
         v = self.pack.terminal_voltage(i_pack) + self.faults.ovolt_v
         if i_load > 0 and v < self.load.von_v:          # below Von the load does not sink
             i_load = 0.0
