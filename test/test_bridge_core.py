@@ -316,3 +316,37 @@ def test_logger_channel(core, emu):
                                   for a, b in zip(rows, rows[1:], strict=False))
     assert all(15 < r[1] < 21.5 for r in rows)
     assert core.read_logger() == []               # nothing new
+
+
+def test_core_state_round_trips_with_the_emulator_bit_identical(core, emu):
+    """get_state at a period boundary, then set_state after a fresh activation: the same demands
+    give the same replies to the last bit (slew limiter, median, debounce counters, emulator pack,
+    its noise generator and its time)."""
+    core.configure()
+    core.activate()
+
+    def steps(n):
+        out = []
+        for k in range(n):
+            out.append(core.step(_SIM_NS[0], 111.0 * (2.5 if (k // 7) % 2 else -1.5)))  # slew-limited
+            _SIM_NS[0] += 1_000_000
+        return out
+
+    steps(40)
+    saved, t_saved = core.get_state(), _SIM_NS[0]
+    json.dumps(saved)  # JSON-able as it travels in a Trigger reply
+    assert saved['emulator'] and len(saved['median']) == 15 and saved['last_stamp'] == t_saved - 1_000_000
+    first = steps(60)
+    core.deactivate()
+    with pytest.raises(RuntimeError, match='inactive: no state to continue from'):
+        core.get_state()
+    core.activate()                      # resets the chain and programs 0 A, as a new bridge would
+    core.set_state(saved)
+    _SIM_NS[0] = t_saved
+    second = steps(60)
+    assert second == first
+    assert len({s.v_sim for s in first}) > 10 and any(s.test_cmd_a != s.demand_a / 111 for s in first)
+    bad = dict(saved, fingerprint='0' * 64)
+    with pytest.raises(ValueError, match='other bridge settings'):
+        core.set_state(bad)
+    core.deactivate()

@@ -86,6 +86,17 @@ class Instruments:
                 link.transport.close()
 
 
+def _emulator_state(blob: str) -> dict:
+    """The emulator's EMUL:STATE blob (base64 of zlib-compressed JSON, emulator/frontends.py)."""
+    import base64
+    import json
+    import zlib
+    try:
+        return json.loads(zlib.decompress(base64.b64decode(blob, validate=True)))
+    except Exception as exc:  # noqa: BLE001
+        raise ValueError(f'not an emulator state blob ({exc.__class__.__name__}: {exc})') from exc
+
+
 @dataclass
 class CoreSettings:
     io_period_s: float = 0.001
@@ -360,6 +371,97 @@ class BridgeCore:
                                   self.scaling.sim_current(i_test), temp, health, load_on)
             self.last = sample
             return sample
+
+    # ------------------------------------------------------------------ state (snapshots)
+    def settings_fingerprint(self) -> str:
+        """What a saved state must have been taken with: the chain's settings and the scaling
+        (not the watchdog or start timeouts, which do not change any reply)."""
+        import hashlib
+        import json
+        from dataclasses import asdict
+        d = asdict(self.s)
+        for k in ('watchdog_periods', 'first_command_timeout_s'):
+            d.pop(k, None)
+        d['scaling'] = asdict(self.scaling)
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
+
+    def get_state(self) -> dict:
+        """Everything a later reply depends on, as JSON-able data: the command path (slew
+        limiter), the median window, every protection's debounce counters, the last stamp and
+        sample, the counters, and the emulator's own state over its control link (lockstep).
+        Only an active, untripped bridge has a state worth continuing from."""
+        from dataclasses import asdict
+        with self.lock:
+            if self.state != 'active' or self.trip is not None:
+                raise RuntimeError(f'the bridge is {self.state}'
+                                   + (f' (TRIP {self.trip.name}: {self.trip.reason})' if self.trip
+                                      else '') + ': no state to continue from')
+            emulator = None
+            if self.inst.control is not None:
+                try:
+                    blob = self.inst.control.query('EMUL:STATE?').strip().strip('"')
+                    _emulator_state(blob)   # a readable state, or the error names it
+                except Exception as exc:  # noqa: BLE001 - InstrumentError or a bad blob
+                    raise RuntimeError(f'emulator state: {exc}') from exc
+                emulator = blob
+            return {
+                'version': 1,
+                'fingerprint': self.settings_fingerprint(),
+                'lockstep': self.s.lockstep,
+                'command': self.command.get_state(),
+                'median': self.median.get_state(),
+                'thermal': self.thermal.get_state(),
+                'vlimits': self.vlimits.get_state(),
+                'plausibility': self.plaus.get_state(),
+                'last_stamp': self._last_stamp,
+                'last': None if self.last is None else asdict(self.last),
+                'temperature_c': self.temperature_c,
+                'supply_current_a': self.supply_current_a,
+                'n_steps': self.n_steps, 'n_errors': self.n_errors,
+                'logger_count': self.logger_count,
+                'emulator': emulator,
+            }
+
+    def set_state(self, st: dict) -> None:
+        """Continue from :meth:`get_state`'s data; call right after :meth:`activate` (before the
+        first demand). The emulator is restored first (its time jumps to the saved time)."""
+        with self.lock:
+            if st.get('version') != 1:
+                raise ValueError(f'unknown bridge state version {st.get("version")!r}')
+            if self.state != 'active':
+                raise RuntimeError(f'restore needs an active bridge, not {self.state!r}')
+            if st['fingerprint'] != self.settings_fingerprint():
+                raise ValueError('the saved bridge state was taken with other bridge settings '
+                                 '(bench, limits, filter or pack scaling differ)')
+            if bool(st['lockstep']) != self.s.lockstep:
+                raise ValueError(f'the saved bridge state is {"" if st["lockstep"] else "not "}'
+                                 f'lockstep, this bridge is {"" if self.s.lockstep else "not "}')
+            if st['emulator'] is not None:
+                if self.inst.control is None:
+                    raise ValueError('the saved state holds an emulator state but this bridge has '
+                                     'no emulator control link (emulator_control, lockstep)')
+                want = _emulator_state(st['emulator'])['t_s']
+                self.inst.control.drain_errors()
+                got = self.inst.control.query_float(f'EMUL:STATE "{st["emulator"]}";:EMUL:TIME?')
+                errs = self.inst.control.drain_errors()
+                if errs or got != want:
+                    raise InstrumentError(f'emulator did not take the saved state (time {got!r} s, '
+                                          f'saved {want!r} s; errors {errs})')
+            elif self.inst.control is not None:
+                raise ValueError('the saved state has no emulator state but this bridge runs on '
+                                 'an emulator: its time and pack would not match')
+            self.command.set_state(st['command'])
+            self.median.set_state(st['median'])
+            self.thermal.set_state(st['thermal'])
+            self.vlimits.set_state(st['vlimits'])
+            self.plaus.set_state(st['plausibility'])
+            self._last_stamp = None if st['last_stamp'] is None else int(st['last_stamp'])
+            self.last = None if st['last'] is None else BridgeSample(**st['last'])
+            self.temperature_c = float(st['temperature_c'])
+            self.supply_current_a = float(st['supply_current_a'])
+            self.n_steps, self.n_errors = int(st['n_steps']), int(st['n_errors'])
+            self.logger_count = int(st['logger_count'])
+            self._event(f'restored: continuing after the demand at {self._last_stamp} ns')
 
     def check_watchdog(self) -> Trip | None:
         """Call every I/O period (a timer): trips when no command came for N periods."""

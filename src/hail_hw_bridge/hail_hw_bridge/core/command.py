@@ -91,7 +91,9 @@ class CommandPath:
         return min(max(quantise(y, self.quantum_a), 0.0), self.load_upper_limit_a)
 
     def get_state(self) -> dict:
-        return {'last_test_a': self.last_test_a}
+        return {'last_test_a': self.last_test_a, 'counters': vars(self.counters).copy()}
 
     def set_state(self, st: dict) -> None:
         self.last_test_a = float(st['last_test_a'])
+        if 'counters' in st:
+            self.counters = ClampCounters(**{k: int(v) for k, v in st['counters'].items()})

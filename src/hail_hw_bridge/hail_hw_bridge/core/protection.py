@@ -57,6 +57,15 @@ class ThermalTrip:
         self.reason = ''
         self._trip.run = self._warn.run = 0
 
+    def get_state(self) -> dict:
+        return {'trip_run': self._trip.run, 'warn_run': self._warn.run, 'tripped': self.tripped,
+                'warning': self.warning, 'reason': self.reason, 'last_c': self.last_c}
+
+    def set_state(self, st: dict) -> None:
+        self._trip.run, self._warn.run = int(st['trip_run']), int(st['warn_run'])
+        self.tripped, self.warning = bool(st['tripped']), bool(st['warning'])
+        self.reason, self.last_c = str(st['reason']), float(st['last_c'])
+
 
 @dataclass
 class VoltageLimits:
@@ -86,6 +95,13 @@ class VoltageLimits:
                              f'for {self.debounce} samples')
         self.warning = ('high' if v > self.warn_high_v else 'low' if v < self.warn_low_v else '')
         return '', ''
+
+    def get_state(self) -> dict:
+        return {'hi_run': self._hi.run, 'lo_run': self._lo.run, 'warning': self.warning}
+
+    def set_state(self, st: dict) -> None:
+        self._hi.run, self._lo.run = int(st['hi_run']), int(st['lo_run'])
+        self.warning = str(st['warning'])
 
 
 class Plausibility:
@@ -130,6 +146,16 @@ class Plausibility:
         self._bad.run = 0
         self._same = 0
         self._last = None
+
+    def get_state(self) -> dict:
+        return {'bad_run': self._bad.run, 'same': self._same,
+                'last': None if self._last is None else list(self._last),
+                'cmd_lo': self._cmd_lo, 'cmd_hi': self._cmd_hi}
+
+    def set_state(self, st: dict) -> None:
+        self._bad.run, self._same = int(st['bad_run']), int(st['same'])
+        self._last = None if st['last'] is None else (float(st['last'][0]), float(st['last'][1]))
+        self._cmd_lo, self._cmd_hi = float(st['cmd_lo']), float(st['cmd_hi'])
 
 
 class CommandWatchdog:
