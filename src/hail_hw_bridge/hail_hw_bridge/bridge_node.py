@@ -40,6 +40,8 @@ PARAMETERS = {
     'first_command_timeout_s': 'after activation, seconds to wait for the first demand (30)',
     'watchdog_periods': "I/O periods without a demand before the safe state (0 = the bench file's)",
     'realtime_priority': 'SCHED_FIFO priority for the demand thread, 0 = do not ask (default 0)',
+    'restore_from': 'snapshot (.npz) holding a bridge state: continue from it at activation, the '
+                    'emulator included ("" = fresh start)',
     'test_raise_after_demands': 'tests only: raise in the demand path after N demands (0 = off)',
 }
 
@@ -86,7 +88,7 @@ class BridgeNode:
             ('sim_series', 7), ('sim_parallel', 111), ('lockstep', False),
             ('auto_start', False), ('telemetry_rate_hz', contract.TELEMETRY_RATE_HZ),
             ('first_command_timeout_s', 30.0), ('watchdog_periods', 0), ('realtime_priority', 0),
-            ('test_raise_after_demands', 0))}
+            ('restore_from', ''), ('test_raise_after_demands', 0))}
         self.log = node.get_logger()
         self.core = None
         self.bench = None
@@ -106,6 +108,9 @@ class BridgeNode:
         self.n_demands = 0
         self.last_demand_at: float | None = None  # monotonic s: link health in the diagnostics
         self.exit_info: dict = {}
+        self.restored_from = ''
+        from std_srvs.srv import Trigger
+        node.create_service(Trigger, contract.SERVICES['bridge_state'].name, self._srv_state)
 
     # ------------------------------------------------------------------ guard (rclpy 7.1.6)
     def _guard_change_state(self) -> None:
@@ -178,6 +183,17 @@ class BridgeNode:
         except Exception as exc:  # noqa: BLE001
             self.log.error(f'activate failed: {exc}')
             return self.TCR.FAILURE
+        if self.p['restore_from'] and not self.restored_from:
+            try:
+                self._restore(self.p['restore_from'])
+            except Exception as exc:  # noqa: BLE001 - not continuing from a wrong state: safe state
+                problems = self.core.safe_state()
+                self.core.state = 'inactive'
+                self.log.error(f'restore from {self.p["restore_from"]} failed: {exc}')
+                self._emit('HAIL_BRIDGE_RESTORE_FAILED', {'snapshot': self.p['restore_from'],
+                                                          'error': str(exc),
+                                                          'safe_state_problems': problems})
+                return self.TCR.FAILURE
         n = self.node
         self._trip_reported = False
         if self.pump is None:
@@ -198,8 +214,46 @@ class BridgeNode:
         if self.bench.logger is not None:
             self.timers.append(n.create_timer(self.bench.logger.period_s, self._on_logger))
         self._emit('HAIL_BRIDGE_READY', {'state': self.core.state,
-                                         'realtime': self.pump.realtime})
+                                         'realtime': self.pump.realtime,
+                                         'restored_from': self.restored_from})
         return self.TCR.SUCCESS
+
+    # ------------------------------------------------------------------ state (snapshots)
+    def get_state(self) -> dict:
+        """The bridge's complete state (core + emulator, and this node's telemetry cursor)."""
+        return {'core': self.core.get_state() if self.core is not None else None,
+                'node': {'n_demands': self.n_demands, 'next_telemetry_ns': self._next_telemetry}}
+
+    def _srv_state(self, req, resp):
+        try:
+            if self.core is None:
+                raise RuntimeError('the bridge is not configured: no state')
+            resp.message = json.dumps(self.get_state())
+            resp.success = True
+        except Exception as exc:  # noqa: BLE001 - the caller's snapshot fails, naming this
+            resp.success, resp.message = False, f'{contract.BRIDGE_NODE}: {exc}'
+        return resp
+
+    def _restore(self, path: str) -> None:
+        from hail_sim.snapshot import load_snapshot, read_json_member
+        arrays, meta = load_snapshot(path)
+        st = read_json_member(arrays, 'bridge_state')
+        if st is None:
+            raise ValueError(f'{path} holds no bridge state (taken without a lockstep bridge)')
+        if self.p['trial'] and meta.get('trial') not in (None, self._trial_name()):
+            raise ValueError(f'{path} is a snapshot of trial {meta.get("trial")!r}, '
+                             f'this bridge runs {self._trial_name()!r}')
+        self.core.set_state(st['core'])
+        self.n_demands = int(st['node']['n_demands'])
+        self._next_telemetry = int(st['node']['next_telemetry_ns'])
+        self.restored_from = str(path)
+        self._emit('HAIL_BRIDGE_RESTORED', {'snapshot': str(path), 'step_index': meta['step_index'],
+                                            'sim_time_s': meta['sim_time_s'],
+                                            'last_stamp_ns': self.core._last_stamp})
+
+    def _trial_name(self) -> str:
+        from hail_sim.config import load_trial
+        return load_trial(self.p['trial']).trial.name
 
     def _stop_loop(self) -> None:
         for t in self.timers:

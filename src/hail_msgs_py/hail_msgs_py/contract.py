@@ -163,6 +163,10 @@ SERVICES: dict[str, ServiceSpec] = {s.key: s for s in (
                 'data=true pauses the plant (demand held at 0 A), data=false resumes.'),
     ServiceSpec('stop', '/hail/sim/stop', 'std_srvs/srv/Trigger', SIM_NODE,
                 'End the trial normally.'),
+    ServiceSpec('bridge_state', '/hail/bridge/state', 'std_srvs/srv/Trigger', BRIDGE_NODE,
+                'The bridge\'s complete state as JSON in the reply message (filters, slew limiter, '
+                'protection counters, the emulator\'s state in lockstep), for a snapshot taken at a '
+                'period boundary; success=false (and why) unless active and untripped.'),
     ServiceSpec('safe_stop', '/hail/supervisor/safe_stop', 'std_srvs/srv/Trigger', SUPERVISOR_NODE,
                 'Operator safe stop: bridge to the safe state first, then the sim, then the bag.'),
     ServiceSpec('operator_pause', '/hail/supervisor/pause', 'std_srvs/srv/SetBool', SUPERVISOR_NODE,
