@@ -14,7 +14,12 @@ Services /hail/sim/snapshot, /hail/sim/pause, /hail/sim/stop. While paused the p
 the demand is 0 A (lockstep: a 0 A keep-alive for the pending period every PAUSED_TICK_S, so the
 bridge's command watchdog stays fed; its replies are not used) and the telemetry is repeated every
 PAUSED_TICK_S wall seconds, so a live view and the supervisor's silence checks still see the node.
-On finishing it prints one line
+In lockstep HAIL against a bridge that offers /hail/bridge/state (the emulated bench), every
+snapshot is taken at a period boundary (the bridge has answered demand j and waits for j+1) and
+holds the bridge's complete state, the emulator's included, next to the plant arrays; a snapshot
+that cannot get it ends the run (no partial snapshot), and one asked for while paused is refused.
+Resuming from such a snapshot needs a bridge restored from the same file (bridge parameter
+restore_from); the sim checks that before its first demand. On finishing it prints one line
 `HAIL_SIM_RESULT {json}` and exits 0 (duration, SOC stop, stop request) or 3 (bridge trip,
 simulation error, lost bridge, overrun trip).
 """
@@ -55,6 +60,8 @@ PARAMETERS = {
     'min_demand_subscribers': 'hail: start only when the demand topic has this many readers (default 1: '
                               'the bridge; 2 with a recorder)',
     'start_timeout_s': 'wall seconds to wait for those readers before giving up (default 60)',
+    'bridge_state': 'lockstep HAIL: snapshots hold the bridge state (/hail/bridge/state): auto (when '
+                    'the bridge offers it) | required | none (default auto)',
 }
 
 EXIT_OK, EXIT_FAILED = 0, 3
@@ -68,7 +75,7 @@ class SimNode:
 
         from .config import load_trial
         from .plant import Plant
-        from .snapshot import SnapshotStore, config_hash, load_snapshot
+        from .snapshot import SnapshotStore, config_hash, load_snapshot, read_json_member
 
         self.rclpy = rclpy
         self.node = node = Node(contract.SIM_NODE)
@@ -95,6 +102,7 @@ class SimNode:
                 ('min_state_subscribers', 0),
                 ('min_demand_subscribers', 1),
                 ('start_timeout_s', 60.0),
+                ('bridge_state', 'auto'),
             )
         }
         self.p = p
@@ -109,12 +117,16 @@ class SimNode:
             raise ValueError(
                 f'timing {self.timing!r} is not valid in {p["mode"]} mode ({", ".join(allowed)})'
             )
+        if p['bridge_state'] not in ('auto', 'required', 'none'):
+            raise ValueError(f'parameter bridge_state must be auto, required or none, '
+                             f'not {p["bridge_state"]!r}')
         self.rt = load_trial(p['trial'])
         plant = Plant(self.rt, p['fidelity'] or None)
         self.loop = SimLoop(plant, hail=self.hail, duration_s=p['duration_s'] or None)
         self.hash = config_hash(self.rt.trial, self.rt.vehicle, self.rt.mission, plant.fidelity)
         self.store = SnapshotStore(p['snapshot_dir'], keep=p['snapshot_keep']) if p['snapshot_dir'] else None
         self.resumed_from = ''
+        self.resume_bridge = None  # the bridge state in the snapshot resumed from
         if p['resume_from']:
             path = self.store.latest() if p['resume_from'] == 'latest' and self.store else p['resume_from']
             if path is None:
@@ -122,6 +134,7 @@ class SimNode:
             arrays, meta = load_snapshot(path, expect_config_hash=self.hash)
             self.loop.restore_arrays(arrays)
             self.resumed_from = str(path)
+            self.resume_bridge = read_json_member(arrays, 'bridge_state')
         period = self.loop.period_ns * 1e-9
         self.telemetry_every = max(1, round(1.0 / (p['telemetry_rate_hz'] * period)))
         self.snapshot_every = round(p['snapshot_period_s'] / period) if p['snapshot_period_s'] > 0 else 0
@@ -133,6 +146,19 @@ class SimNode:
             self.pub['pack_current_demand'] = RecordPublisher(node, 'pack_current_demand')
             create_record_subscription(node, 'pack_feedback', self._on_feedback)
         node.create_service(Trigger, contract.SERVICES['snapshot'].name, self._srv_snapshot)
+        # lockstep HAIL: snapshots coupled with the bridge's state (decided once the bridge is there)
+        self.bridge_cli = None
+        self.coupled: bool | None = False  # None: lockstep HAIL, not decided yet (at start)
+        self.snapshot_due = ''
+        self.snapshot_waiters: list = []
+        self.snap_pending: dict | None = None
+        self.final_taken = False
+        if self.hail and self.timing == 'lockstep' and p['bridge_state'] != 'none':
+            self.bridge_cli = node.create_client(Trigger, contract.SERVICES['bridge_state'].name)
+            self.coupled = None
+        elif self.resume_bridge is not None:
+            raise ValueError(f'{self.resumed_from} holds a bridge state: it resumes only in lockstep '
+                             f'HAIL with bridge_state auto or required')
         node.create_service(SetBool, contract.SERVICES['pause'].name, self._srv_pause)
         node.create_service(Trigger, contract.SERVICES['stop'].name, self._srv_stop)
         node.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, self._publish_diagnostics)
@@ -189,13 +215,68 @@ class SimNode:
                                    + (f", {self.p['min_demand_subscribers']} on the demand and a bridge"
                                       if self.hail else '') + ')')
             executor.spin_once(timeout_sec=0.02)
+        if self.bridge_cli is not None:
+            try:
+                self._decide_coupling(executor)
+            except (RuntimeError, TimeoutError) as e:  # the run ends before its first demand
+                self._finish(f'start: {e}', failed=True)
+
+    def _decide_coupling(self, executor) -> None:
+        """Lockstep HAIL: does the bridge keep state that a snapshot must hold (it offers
+        /hail/bridge/state)? A resumed run must agree with the snapshot it resumes from."""
+        required = self.p['bridge_state'] == 'required' or self.resume_bridge is not None
+        wait = self.p['start_timeout_s'] if required else 1.0
+        offered = self.bridge_cli.wait_for_service(timeout_sec=wait)
+        name = contract.SERVICES['bridge_state'].name
+        if required and not offered:
+            raise RuntimeError(f'bridge_state: the bridge offers no {name} within {wait:g} s'
+                               + (f' and {self.resumed_from} holds a bridge state' if self.resume_bridge
+                                  else ''))
+        if offered and self.resumed_from and self.resume_bridge is None:
+            raise RuntimeError(f'{self.resumed_from} holds no bridge state but this bridge keeps one '
+                               f'({name}): resuming would not continue the bench where it was')
+        if offered:
+            # one state query before the first demand: the bridge can give its state (the reply
+            # path is matched too), and a resumed run's bridge was restored from the same snapshot
+            st = self._bridge_state_now(executor)
+            if self.resume_bridge is not None:
+                want, got = self.resume_bridge['core']['last_stamp'], st['core']['last_stamp']
+                if got != want:
+                    raise RuntimeError(f'the bridge was not restored from {self.resumed_from}: its last '
+                                       f'demand was at {got} ns, the snapshot\'s at {want} ns (start it '
+                                       f'with restore_from:={self.resumed_from})')
+        self.coupled = offered
+        self.log.info(f'snapshots {"hold" if self.coupled else "do not hold"} the bridge state')
+
+    def _bridge_state_now(self, executor) -> dict:
+        """The bridge state, waiting for it (start-up only: the executor is spun here). A request
+        made while the reply path is still being matched can go unanswered: asked again."""
+        from std_srvs.srv import Trigger
+
+        deadline = time.monotonic() + self.p['start_timeout_s']
+        while time.monotonic() < deadline:
+            fut = self.bridge_cli.call_async(Trigger.Request())
+            t_ask = time.monotonic()
+            while not fut.done() and time.monotonic() - t_ask < 2.0:
+                executor.spin_once(timeout_sec=0.02)
+            if fut.done():
+                resp = fut.result()
+                if not resp.success:
+                    raise RuntimeError(f'the bridge cannot give its state: {resp.message}')
+                return json.loads(resp.message)
+            self.bridge_cli.remove_pending_request(fut)
+        raise TimeoutError(f'no reply from {contract.SERVICES["bridge_state"].name} within '
+                           f'{self.p["start_timeout_s"]} s')
 
     def _after_period(self) -> None:
         j = self.loop.period
         if j % self.telemetry_every == 0 or self.loop.finished:
             self._publish_telemetry()
         if self.snapshot_every and j % self.snapshot_every == 0 and self.store:
-            self._snapshot('periodic')
+            if self.coupled:
+                self.snapshot_due = 'periodic'  # taken with the bridge state before the next demand
+            else:
+                self._snapshot('periodic')
 
     def _publish_telemetry(self) -> None:
         sim, twin, drive = self.loop.telemetry()
@@ -206,14 +287,20 @@ class SimNode:
         if self.timing != 'realtime':
             self.pub['clock'].publish(r.ClockTick(self.loop.stamp_ns))
 
-    def _snapshot(self, reason: str) -> str:
+    def _snapshot(self, reason: str, bridge_state: dict | None = None) -> str:
+        from .snapshot import json_member
+
+        arrays = self.loop.state_arrays()
+        if bridge_state is not None:
+            arrays['bridge_state'] = json_member(bridge_state)
         path = self.store.save(
-            self.loop.state_arrays(),
+            arrays,
             step_index=self.loop.plant.step_index,
             sim_time_s=self.loop.plant.t,
             config_hash=self.hash,
             reason=reason,
-            extra={'trial': self.rt.trial.name, 'mode': self.p['mode'], 'timing': self.timing},
+            extra={'trial': self.rt.trial.name, 'mode': self.p['mode'], 'timing': self.timing,
+                   'bridge_state': bridge_state is not None},
         )
         self.last_snapshot = str(path)
         return self.last_snapshot
@@ -227,8 +314,15 @@ class SimNode:
         if failed or self.loop.finished in (FINISH_BRIDGE, FINISH_ERROR):
             self.exit_code = EXIT_FAILED
         self._publish_telemetry()
-        if self.store:
+        if self.store and self.coupled is False:
             self._snapshot('final')
+        elif self.store and not self.final_taken:
+            self.log.info('no final snapshot: the run did not end at a period boundary with the '
+                          'bridge state (the last one is ' + (self.last_snapshot or 'none') + ')')
+        for w in self.snapshot_waiters:
+            w.set_result((False, f'the run ended ({self.extra_reason or self.loop.finish_text}) '
+                                 f'before a period boundary'))
+        self.snapshot_waiters = []
         e = self.loop.energies()
         result = {
             'trial': self.rt.trial.name,
@@ -288,13 +382,66 @@ class SimNode:
             return  # a duplicate
         self.last_progress = time.monotonic()
         self._after_period()
+        if self.coupled and self.store:
+            # a period boundary: the bridge has answered and waits for the next demand
+            reason = self.snapshot_due or ('request' if self.snapshot_waiters else '')
+            if demand is None and self.loop.finished not in (FINISH_BRIDGE, FINISH_ERROR):
+                reason = 'final'
+            if reason:
+                self._coupled_snapshot(reason, demand)
+                return
+        self._continue(demand)
+
+    def _continue(self, demand) -> None:
         if demand is None:
             self._finish()
         else:
             self.pub['pack_current_demand'].publish(demand)
 
+    def _coupled_snapshot(self, reason: str, demand) -> None:
+        """Ask the bridge for its state; the snapshot is written, and the next demand sent, when
+        it answers (the executor keeps running: no blocking call inside a callback)."""
+        from std_srvs.srv import Trigger
+
+        self.snapshot_due = ''
+        waiters, self.snapshot_waiters = self.snapshot_waiters, []
+        self.snap_pending = {'reason': reason, 'demand': demand, 't0': time.monotonic(), 'waiters': waiters}
+        self.bridge_cli.call_async(Trigger.Request()).add_done_callback(self._on_bridge_state)
+
+    def _on_bridge_state(self, fut) -> None:
+        pend = self.snap_pending
+        if pend is None or self.done.is_set():
+            return  # answered after the run ended (a timeout): nothing to save
+        self.snap_pending = None
+        try:
+            resp = fut.result()
+            if resp is None or not resp.success:
+                raise RuntimeError(resp.message if resp is not None else 'no reply')
+            path = self._snapshot(pend['reason'], bridge_state=json.loads(resp.message))
+        except Exception as e:  # noqa: BLE001 - the run ends: no partial snapshot, named reason
+            self._snapshot_failed(pend, f'the bridge state was not obtained: {e}')
+            return
+        if pend['reason'] == 'final':
+            self.final_taken = True
+        for w in pend['waiters']:
+            w.set_result((True, path))
+        self._continue(pend['demand'])
+
+    def _snapshot_failed(self, pend: dict, why: str) -> None:
+        msg = f'snapshot ({pend["reason"]}) at {self.loop.plant.t:.3f} s sim time failed: {why}'
+        self.log.error(msg)
+        for w in pend['waiters']:
+            w.set_result((False, msg))
+        self._finish(msg, failed=True)
+
     def _lockstep_watch(self) -> None:
         if self.done.is_set():
+            return
+        if self.snap_pending is not None:
+            if time.monotonic() - self.snap_pending['t0'] > self.p['reply_timeout_s']:
+                pend, self.snap_pending = self.snap_pending, None
+                self._snapshot_failed(pend, f'no reply from the bridge state service within '
+                                            f'{self.p["reply_timeout_s"]} s')
             return
         if not self.started:  # the readers are matched (spin waited for them): go
             self.started = True
@@ -396,11 +543,25 @@ class SimNode:
                 r.PackCurrentDemand(pending.stamp_ns, 0.0, pending.twin_voltage_v))
 
     # -- services and diagnostics ----------------------------------------------------------------
-    def _srv_snapshot(self, req, resp):
+    async def _srv_snapshot(self, req, resp):
+        from rclpy.task import Future
+
         if self.store is None:
             resp.success, resp.message = False, 'no snapshot_dir configured'
-        else:
+        elif self.coupled is False:
             resp.success, resp.message = True, self._snapshot('request')
+        elif self.coupled is None:
+            resp.success, resp.message = False, ('not started yet: whether a snapshot holds the bridge '
+                                                 'state is known once the bridge is there')
+        elif self.done.is_set():
+            resp.success, resp.message = False, 'the run has ended'
+        elif self.paused:
+            resp.success, resp.message = False, ('paused: a lockstep HAIL snapshot holds the bridge '
+                                                 'state and is taken at a period boundary; resume first')
+        else:  # taken at the next period boundary, with the bridge state
+            fut = Future()
+            self.snapshot_waiters.append(fut)
+            resp.success, resp.message = await fut
         return resp
 
     def _srv_pause(self, req, resp):

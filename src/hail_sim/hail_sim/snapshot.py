@@ -107,6 +107,18 @@ class SnapshotStore:
         return path
 
 
+def json_member(obj) -> np.ndarray:
+    """A JSON document as a snapshot array (uint8), saved atomically with the others."""
+    return np.frombuffer(json.dumps(obj).encode(), np.uint8)
+
+
+def read_json_member(arrays: dict[str, np.ndarray], key: str):
+    """The JSON document stored by :func:`json_member` under ``key``, or None if absent."""
+    if key not in arrays:
+        return None
+    return json.loads(arrays[key].tobytes().decode())
+
+
 def load_snapshot(
     path: str | os.PathLike, expect_config_hash: str | None = None
 ) -> tuple[dict[str, np.ndarray], dict]:
