@@ -88,3 +88,20 @@ def test_stale_then_lost_sources():
     m.on_sim_pack(pack(soc=0.85), 7.5)
     m.heartbeat('bridge', 12.0)
     assert [e.kind for e in m.check_silence(13.0)] == ['lost_sim']  # lost again: a second restart
+
+
+def test_the_bridge_is_not_lost_while_the_sim_is_silent():
+    """Lockstep: the bridge only answers the sim's demands, so a lost (restarting) sim silences it
+    too; that is the sim's loss, not the bridge's. Its silence counts again once the sim is back."""
+    m = LimitMonitor(LimitsConfig.model_validate({'stale_after': '0.5 s', 'lost_after': '1.5 s'}))
+    m.on_sim_pack(pack(soc=0.85), 0.0)
+    m.heartbeat('bridge', 0.0)
+    ev = m.check_silence(2.0)
+    assert [(e.kind, e.action) for e in ev if e.kind.startswith('lost')] == [('lost_sim', Action.RESTART)]
+    assert 'stale_bridge' in [e.kind for e in ev]  # a warning, not a safe stop
+    m.rearm('lost_sim')
+    assert m.check_silence(10.0) == []  # the sim restarting: the bridge waits with it
+    m.on_sim_pack(pack(soc=0.85), 10.5)  # the sim is back
+    assert m.check_silence(11.0) == []  # the bridge's silence counts from 10.0, not from 0.0
+    m.on_sim_pack(pack(soc=0.85), 11.4)
+    assert [e.kind for e in m.check_silence(11.6)] == ['lost_bridge']  # the sim runs, no reply

@@ -101,6 +101,7 @@ class LimitMonitor:
         self._t_high = _Debounce(self.cfg.debounce_samples)
         self._t_warned = False
         self._soc_checked = False
+        self._bridge_held_at: float | None = None
 
     def _fire(self, kind: str, level: r.Level, action: Action, message: str, **values) -> list[LimitEvent]:
         if kind in self.latched:
@@ -187,11 +188,23 @@ class LimitMonitor:
         """Stale and lost sources (only once a source has been heard from)."""
         ev = []
         c = self.cfg
+        # the bridge's loop topics answer the sim's demands: while the sim itself is silent (lost,
+        # restarting, not heard again yet) the bridge is not lost (a warning at most), and its
+        # silence counts again from the last check before the sim was back
+        sim_running = 'sim' not in self.watched or bool(
+            self.started.get('sim') and now - self.last_seen['sim'] <= c.stale_after)
         for src in self.watched:
             if not self.started.get(src):
                 continue
+            held = src == 'bridge' and not sim_running
+            if src == 'bridge':
+                if held:
+                    self._bridge_held_at = now
+                elif self._bridge_held_at is not None:
+                    self.last_seen[src] = max(self.last_seen[src], self._bridge_held_at)
+                    self._bridge_held_at = None
             quiet = now - self.last_seen[src]
-            if quiet > c.lost_after:
+            if quiet > c.lost_after and not held:
                 a = c.actions.lost_sim if src == 'sim' else c.actions.lost_bridge
                 ev += self._fire(f'lost_{src}', self._fault_level(a), a,
                                  f'no data from the {src} for {quiet:.1f} s (lost after {c.lost_after:g} s)',

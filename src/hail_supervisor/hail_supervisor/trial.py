@@ -1,5 +1,9 @@
 """The trial runner: starts a trial's nodes as processes (the role `ros2 launch` would play),
 shows progress, restarts a lost sim from its latest snapshot, handles Ctrl-C, writes the report.
+In lockstep on the emulated bench a snapshot also holds the bridge's and the emulator's state: a
+lost sim is restarted together with a fresh emulator and bridge restored from the same snapshot
+(the old bridge has gone to its safe state on losing the sim), so the trial ends as an
+uninterrupted one would.
 
     hail trial uuv_lwv_3kt_hail_demo --bench emulated --timing lockstep
 
@@ -117,7 +121,12 @@ class TrialRunner:
         pf = write_params(self.dir / 'params' / f'{name}.yaml', params)
         return self._start(name, python_module(module, '--ros-args', '--params-file', str(pf)))
 
-    def _sim_params(self, resume: bool) -> dict:
+    @property
+    def lockstep_bench(self) -> bool:
+        """Lockstep HAIL (always on the emulated bench): sim, bridge and emulator snapshot together."""
+        return not self.pure and self.timing == 'lockstep'
+
+    def _sim_params(self, resume: str = '') -> dict:
         p = {'trial': self.trial_path, 'mode': 'pure' if self.pure else 'hail', 'timing': self.timing,
              'snapshot_dir': str((self.dir / 'snapshots').resolve()),
              'snapshot_period_s': float(self.opts.snapshot_period_s or max(self.duration / 20.0, 1.0)),
@@ -128,8 +137,10 @@ class TrialRunner:
             p['fidelity'] = self.opts.fidelity
         if self.opts.duration_s:
             p['duration_s'] = float(self.opts.duration_s)
+        if self.lockstep_bench:
+            p['bridge_state'] = 'required'  # every snapshot holds the bridge's and emulator's state
         if resume:
-            p['resume_from'] = 'latest'
+            p['resume_from'] = resume
         return p
 
     def _custom_data(self) -> Path:
@@ -150,20 +161,35 @@ class TrialRunner:
         path.write_text(yaml.safe_dump(data, sort_keys=False))
         return path
 
+    def _start_emulator(self) -> str:
+        """hail-bench; returns its endpoints file."""
+        ready = self.dir / 'bench.json'
+        ready.unlink(missing_ok=True)  # a restart: the new emulator's ports, not the old ones
+        args = ['--ready-file', str(ready), '--imperfections', self.opts.imperfections,
+                '--seed', str(self.opts.seed), '--no-pty']
+        if self.timing == 'lockstep':
+            args.append('--lockstep')
+        if self.opts.latency_s:
+            args += ['--latency', f'load={self.opts.latency_s}']
+        emu = self._start('bench_emulator', python_module('hail_hw_bridge.emulator', *args))
+        emu.wait_for_output(r'"pid"', self.opts.start_timeout_s)
+        return str(ready)
+
+    def _start_bridge(self, endpoints: str, restore_from: str = '') -> None:
+        params = {'bench': str(Path(self.opts.bench).resolve()) if Path(self.opts.bench).exists()
+                  else self.opts.bench, 'emulator_endpoints': endpoints, 'trial': self.trial_path,
+                  'lockstep': self.timing == 'lockstep', 'auto_start': True}
+        if restore_from:
+            params['restore_from'] = restore_from
+        br = self._node('bridge', 'hail_hw_bridge.bridge_node', params)
+        m = br.wait_for_output(r'HAIL_BRIDGE_(READY|CONFIGURE_FAILED|RESTORE_FAILED|EXIT)',
+                               self.opts.start_timeout_s)
+        if m.group(1) != 'READY':
+            raise TrialError(f'the bridge did not start: {br.output_tail(5)}')
+
     def start_all(self) -> None:
         t = self.opts.start_timeout_s
-        endpoints = ''
-        if self.emulated:
-            ready = self.dir / 'bench.json'
-            args = ['--ready-file', str(ready), '--imperfections', self.opts.imperfections,
-                    '--seed', str(self.opts.seed), '--no-pty']
-            if self.timing == 'lockstep':
-                args.append('--lockstep')
-            if self.opts.latency_s:
-                args += ['--latency', f'load={self.opts.latency_s}']
-            emu = self._start('bench_emulator', python_module('hail_hw_bridge.emulator', *args))
-            emu.wait_for_output(r'"pid"', t)
-            endpoints = str(ready)
+        endpoints = self._start_emulator() if self.emulated else ''
         rec = self._node('recorder', 'hail_supervisor.recorder_node', {
             'bag_path': str((self.dir / 'bag').resolve()), 'segment_s': 10.0,
             'custom_data_file': str(self._custom_data().resolve())})
@@ -174,14 +200,8 @@ class TrialRunner:
             'bridge_node': '' if self.pure else contract.BRIDGE_NODE})
         sup.wait_for_output('supervisor.start', t)
         if not self.pure:
-            br = self._node('bridge', 'hail_hw_bridge.bridge_node', {
-                'bench': str(Path(self.opts.bench).resolve()) if Path(self.opts.bench).exists()
-                else self.opts.bench, 'emulator_endpoints': endpoints, 'trial': self.trial_path,
-                'lockstep': self.timing == 'lockstep', 'auto_start': True})
-            m = br.wait_for_output(r'HAIL_BRIDGE_(READY|CONFIGURE_FAILED|EXIT)', t)
-            if m.group(1) != 'READY':
-                raise TrialError(f'the bridge did not start: {br.output_tail(5)}')
-        sim = self._node('sim', 'hail_sim.sim_node', self._sim_params(resume=False))
+            self._start_bridge(endpoints)
+        sim = self._node('sim', 'hail_sim.sim_node', self._sim_params())
         print(json.dumps({'sim_pid': sim.pid}), flush=True)
 
     def stop_all(self) -> None:
@@ -226,18 +246,46 @@ class TrialRunner:
 
     def _restart_sim(self) -> None:
         self.state.restart_requested = False
+        rc = self.procs['sim'].poll()
+        if rc in (0, 3):  # it finished and said so: the supervisor ends the trial
+            self._say(f'the sim has finished (exit code {rc}): not restarted')
+            return
+        if self.lockstep_bench and rc is None:
+            # silent but running: in lockstep it waits for the bridge, and its own reply timeout
+            # ends the run if the bridge is gone (a lost bridge fails the trial; no restart)
+            self._say('the sim is silent but still running (waiting for the bridge): not restarted')
+            return
         snaps = sorted((self.dir / 'snapshots').glob('snapshot_*.npz'))
         if self.restarts >= self.opts.max_restarts or not snaps:
             why = 'no snapshot to restart from' if not snaps else f'{self.restarts} restarts already'
             raise TrialError(f'the sim was lost and cannot be restarted: {why}')
+        snap = snaps[-1].resolve()
         self.restarts += 1
         old = self.procs.pop('sim')
         if old.poll() is None:
             old.stop()
         self.procs[f'sim_run{self.restarts}'] = old
-        self._say(f'restarting the sim from {snaps[-1].name} (restart {self.restarts})')
-        self.procs['sim'] = self._node('sim', 'hail_sim.sim_node', self._sim_params(resume=True))
+        if self.lockstep_bench:
+            self._restart_bench(snap)
+        self._say(f'restarting the sim from {snap.name} (restart {self.restarts})')
+        self.procs['sim'] = self._node('sim', 'hail_sim.sim_node', self._sim_params(resume=str(snap)))
         print(json.dumps({'sim_pid': self.procs['sim'].pid}), flush=True)
+
+    def _restart_bench(self, snap: Path) -> None:
+        """Lockstep: the bridge tripped to its safe state when the sim went (its command
+        watchdog) and the emulator's time has run past the snapshot. Both are replaced by fresh
+        processes, the bridge restoring itself and the emulator from the snapshot."""
+        from hail_sim.snapshot import load_snapshot
+        _, meta = load_snapshot(snap)
+        if not meta.get('bridge_state'):
+            raise TrialError(f'{snap.name} holds no bridge state: the lockstep bench cannot continue from it')
+        for name in ('bridge', 'bench_emulator'):  # the bridge first: it leaves the load off
+            old = self.procs.pop(name)
+            if old.poll() is None:
+                old.stop()
+            self.procs[f'{name}_run{self.restarts}'] = old
+        self._say(f'restarting the emulator and the bridge from {snap.name}')
+        self._start_bridge(self._start_emulator(), restore_from=str(snap))
 
     def run(self) -> int:
         from rclpy.executors import SingleThreadedExecutor
