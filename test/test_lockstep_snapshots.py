@@ -1,0 +1,149 @@
+"""Lockstep HAIL on the emulated bench: snapshots hold the bridge's and the emulator's state, a run
+resumed from one (fresh emulator and bridge processes) ends bit-identical to an uninterrupted one,
+and a trial whose sim is SIGKILLed is restarted by the runner (sim, bridge, emulator) and completes.
+"""
+
+import json
+import os
+import signal
+import sys
+import time
+from importlib import resources
+from pathlib import Path
+
+import pytest
+import yaml
+from harness import python_module, wait_until
+
+from hail_sim.snapshot import load_snapshot, read_json_member
+
+TRIAL = 'uuv_lwv_3kt_hail_demo'
+KEYS = ('battery_j', 'hail_j', 'twin_j', 'charge_c', 'soc', 'periods', 'sim_time_s')
+
+
+def emulator(node_process, tmp_path, name):
+    ready = tmp_path / f'{name}.json'
+    proc = node_process(python_module('hail_hw_bridge.emulator', '--lockstep', '--imperfections', 'seed',
+                                      '--seed', '3', '--no-pty', '--ready-file', str(ready)), name=name)
+    proc.wait_for_output(r'"pid"', 60)
+    return ready
+
+
+def bridge(node_process, ready, name, *params):
+    args = ['--ros-args', '-p', 'bench:=emulated', '-p', f'emulator_endpoints:={ready}',
+            '-p', f'trial:={TRIAL}', '-p', 'lockstep:=true', '-p', 'auto_start:=true']
+    for p in params:
+        args += ['-p', p]
+    proc = node_process(python_module('hail_hw_bridge.bridge_node', *args), name=name)
+    m = proc.wait_for_output(r'^HAIL_BRIDGE_(READY|CONFIGURE_FAILED|RESTORE_FAILED|EXIT)', 90)
+    assert m.group(1) == 'READY', proc.output_tail()
+    return proc
+
+
+def sim(node_process, name, snaps, *params):
+    args = ['--ros-args', '-p', f'trial:={TRIAL}', '-p', 'fidelity:=averaged', '-p', 'mode:=hail',
+            '-p', 'timing:=lockstep', '-p', 'duration_s:=6.0', '-p', f'snapshot_dir:={snaps}',
+            '-p', 'snapshot_period_s:=2.0', '-p', 'bridge_state:=required']
+    for p in params:
+        args += ['-p', p]
+    return node_process(python_module('hail_sim.sim_node', *args), name=name)
+
+
+def result_of(proc, timeout=180):
+    m = proc.wait_for_output(r'^HAIL_SIM_RESULT (.*)$', timeout=timeout)
+    return json.loads(m.group(1))
+
+
+def test_lockstep_snapshot_holds_the_bench_and_resumes_bit_identical(node_process, tmp_path):
+    snaps = tmp_path / 'snaps'
+    ready = emulator(node_process, tmp_path, 'emu_a')
+    br_a = bridge(node_process, ready, 'bridge_a')
+    sim_a = sim(node_process, 'sim_a', snaps)
+    full = result_of(sim_a)
+    assert full['exit_code'] == 0 and full['periods'] == 600, (full['reason'], sim_a.output_tail(),
+                                                               br_a.output_tail())
+    paths = sorted(snaps.glob('snapshot_*.npz'))
+    metas = [load_snapshot(p)[1] for p in paths]
+    assert [m['reason'] for m in metas] == ['periodic', 'periodic', 'final']  # 2 s, 4 s, the end
+    assert all(m['bridge_state'] for m in metas)
+    mid = paths[0]
+    arrays, meta = load_snapshot(mid)
+    st = read_json_member(arrays, 'bridge_state')
+    # taken at the boundary at 2 s: the bridge answered the demand at 1.98 s and waits for 1.99 s
+    assert meta['sim_time_s'] == pytest.approx(2.0) and st["core"]["last_stamp"] == 198 * 10_000_000
+    assert len(st['core']['median']) == 15 and st['core']['emulator']
+    br_a.stop()
+
+    # resume with a fresh emulator (its time at 0) and a bridge restored from the same snapshot
+    ready_b = emulator(node_process, tmp_path, 'emu_b')
+    br_b = bridge(node_process, ready_b, 'bridge_b', f'restore_from:={mid}')
+    assert 'HAIL_BRIDGE_RESTORED' in br_b.output()
+    resumed = result_of(sim(node_process, 'sim_b', tmp_path / 'snaps_b', f'resume_from:={mid}'))
+    assert resumed['exit_code'] == 0 and resumed['resumed_from'] == str(mid)
+    for k in KEYS:
+        assert resumed[k] == full[k], k  # bit-identical, with the seed preset's noise on the bench
+    assert resumed['hail_j'] != resumed['twin_j']  # the bench (with its errors) closed the loop
+
+    br_b.stop()
+
+    # a fresh bridge that was not restored from that snapshot is refused before the first demand
+    bridge(node_process, emulator(node_process, tmp_path, 'emu_c'), 'bridge_c')
+    before = sorted(snaps.glob('*.npz'))
+    res = result_of(sim(node_process, 'sim_c', snaps, f'resume_from:={mid}'), 60)
+    assert res['exit_code'] == 3 and 'was not restored from' in res['reason'], res
+    assert res['periods'] == 200 and res['last_snapshot'] == ''  # no period ran, nothing written
+    assert sorted(snaps.glob('*.npz')) == before
+    # and a bench snapshot cannot be resumed as if it held the plant only
+    proc = sim(node_process, 'sim_none', tmp_path / 'snaps_d', f'resume_from:={mid}', 'bridge_state:=none')
+    assert proc.wait_exit(60) == 2 and 'holds a bridge state' in proc.output()
+
+
+def _trial_yaml(tmp_path: Path) -> Path:
+    trial = yaml.safe_load((resources.files('hail_sim') / 'config' / 'trials' / f'{TRIAL}.yaml').read_text())
+    trial['limits'] = {'stale_after': '0.5 s', 'lost_after': '1.5 s'}
+    path = tmp_path / 'trial.yaml'
+    path.write_text(yaml.safe_dump(trial))
+    return path
+
+
+def _trial(node_process, path, out, name):
+    return node_process([sys.executable, '-m', 'hail_supervisor.cli', 'trial', str(path), '--out', str(out),
+                         '--fidelity', 'averaged', '--no-progress', '--bench', 'emulated',
+                         '--timing', 'lockstep', '--imperfections', 'seed', '--duration', '40',
+                         '--snapshot-period', '2'], name=name)
+
+
+def test_killed_sim_in_lockstep_restarts_sim_bridge_and_emulator_and_completes(node_process, tmp_path):
+    path = _trial_yaml(tmp_path)
+    ref_out = tmp_path / 'ref'
+    t0 = time.monotonic()
+    ref = _trial(node_process, path, ref_out, 'hail-trial-ref')
+    assert ref.wait_exit(300) == 0, ref.output_tail()
+    wall_ref = time.monotonic() - t0
+    ref_run = json.loads((ref_out / 'run.json').read_text())
+    assert ref_run['outcome'] == 'complete' and ref_run['restarts'] == 0
+
+    out = tmp_path / 'run'
+    t0 = time.monotonic()
+    proc = _trial(node_process, path, out, 'hail-trial')
+    wait_until(lambda: len(list((out / 'snapshots').glob('snapshot_*.npz'))) >= 3, 120, 'three snapshots')
+    sim_pid = json.loads(wait_until(lambda: [ln for ln in proc.lines if '"sim_pid"' in ln], 5, 'pid')[0])
+    os.kill(sim_pid['sim_pid'], signal.SIGKILL)
+    assert proc.wait_exit(300) == 0, proc.output_tail()
+    wall = time.monotonic() - t0
+    run = json.loads((out / 'run.json').read_text())
+    assert run['outcome'] == 'complete' and run['restarts'] == 1, run
+    assert all(code is not None for code in run['exit_codes'].values())
+    kinds = [e[1] for e in run['events']]
+    assert 'limit.lost_sim' in kinds and 'limit.lost_bridge' not in kinds
+    # the old bridge went to its safe state on losing the sim (its watchdog) or on being stopped
+    old_bridge = (out / 'logs' / 'bridge.log').read_text()
+    assert 'HAIL_BRIDGE_RESTORED' in old_bridge  # the log holds both bridge runs, the new one restored
+    assert run['sim']['resumed_from'] and run['sim']['periods'] == 4000
+    for k in KEYS:
+        assert run['sim'][k] == ref_run['sim'][k], k  # bit-identical to the uninterrupted trial
+    assert (out / 'report' / 'report.md').exists()
+    report = json.loads((out / 'report' / 'report.json').read_text())
+    ref_report = json.loads((ref_out / 'report' / 'report.json').read_text())
+    assert report['energy']['E_HAIL_Wh'] == ref_report['energy']['E_HAIL_Wh']
+    print(f'wall: uninterrupted {wall_ref:.1f} s, killed and restarted {wall:.1f} s')
