@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from harness import python_module, wait_until
+from harness import python_module, spin_until, wait_until
 
 from hail_sim.snapshot import load_snapshot, read_json_member
 
@@ -54,15 +54,34 @@ def result_of(proc, timeout=180):
     return json.loads(m.group(1))
 
 
-def test_lockstep_snapshot_holds_the_bench_and_resumes_bit_identical(node_process, tmp_path):
+def request_snapshot(node, sim_proc) -> str:
+    """/hail/sim/snapshot while the run goes: taken at the next period boundary with the bridge
+    state (the service answers when it is written). Before the start it is refused: asked again."""
+    from std_srvs.srv import Trigger
+    cli = node.create_client(Trigger, '/hail/sim/snapshot')
+    assert cli.wait_for_service(timeout_sec=60)
+    while True:
+        fut = cli.call_async(Trigger.Request())
+        spin_until(node, fut.done, 20, 'the snapshot reply')
+        res = fut.result()
+        if res.success:
+            return res.message
+        assert 'not started yet' in res.message and sim_proc.poll() is None, res.message
+
+
+def test_lockstep_snapshot_holds_the_bench_and_resumes_bit_identical(node_process, rclpy_node, tmp_path):
     snaps = tmp_path / 'snaps'
     ready = emulator(node_process, tmp_path, 'emu_a')
     br_a = bridge(node_process, ready, 'bridge_a')
     sim_a = sim(node_process, 'sim_a', snaps)
+    requested = request_snapshot(rclpy_node, sim_a)
     full = result_of(sim_a)
     assert full['exit_code'] == 0 and full['periods'] == 600, (full['reason'], sim_a.output_tail(),
                                                                br_a.output_tail())
-    paths = sorted(snaps.glob('snapshot_*.npz'))
+    req_arrays, req_meta = load_snapshot(requested)
+    assert req_meta['reason'] == 'request'
+    assert read_json_member(req_arrays, 'bridge_state')['core']['emulator']
+    paths = sorted(p for p in snaps.glob('snapshot_*.npz') if str(p) != requested)
     metas = [load_snapshot(p)[1] for p in paths]
     assert [m['reason'] for m in metas] == ['periodic', 'periodic', 'final']  # 2 s, 4 s, the end
     assert all(m['bridge_state'] for m in metas)
@@ -129,6 +148,9 @@ def test_killed_sim_in_lockstep_restarts_sim_bridge_and_emulator_and_completes(n
     wait_until(lambda: len(list((out / 'snapshots').glob('snapshot_*.npz'))) >= 3, 120, 'three snapshots')
     sim_pid = json.loads(wait_until(lambda: [ln for ln in proc.lines if '"sim_pid"' in ln], 5, 'pid')[0])
     os.kill(sim_pid['sim_pid'], signal.SIGKILL)
+    t_kill = time.monotonic()
+    wait_until(lambda: len([ln for ln in proc.lines if '"sim_pid"' in ln]) == 2, 120, 'the restarted sim')
+    restart_s = time.monotonic() - t_kill
     assert proc.wait_exit(300) == 0, proc.output_tail()
     wall = time.monotonic() - t0
     run = json.loads((out / 'run.json').read_text())
@@ -146,4 +168,6 @@ def test_killed_sim_in_lockstep_restarts_sim_bridge_and_emulator_and_completes(n
     report = json.loads((out / 'report' / 'report.json').read_text())
     ref_report = json.loads((ref_out / 'report' / 'report.json').read_text())
     assert report['energy']['E_HAIL_Wh'] == ref_report['energy']['E_HAIL_Wh']
-    print(f'wall: uninterrupted {wall_ref:.1f} s, killed and restarted {wall:.1f} s')
+    print(f'wall: uninterrupted {wall_ref:.1f} s, killed and restarted {wall:.1f} s '
+          f'(kill to the new sim {restart_s:.1f} s, killed at {run["events"] and ""}'
+          f'{[e for e in run["events"] if e[1] == "limit.lost_sim"][0][2]})')

@@ -145,7 +145,13 @@ class SimNode:
             self.pub['twin_pack_state'] = RecordPublisher(node, 'twin_pack_state')
             self.pub['pack_current_demand'] = RecordPublisher(node, 'pack_current_demand')
             create_record_subscription(node, 'pack_feedback', self._on_feedback)
-        node.create_service(Trigger, contract.SERVICES['snapshot'].name, self._srv_snapshot)
+        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+
+        # its own group: in lockstep HAIL the reply waits for the next period boundary, and a
+        # callback group stays busy while its coroutine waits (the default group would stall
+        # the loop that is to reach that boundary)
+        node.create_service(Trigger, contract.SERVICES['snapshot'].name, self._srv_snapshot,
+                            callback_group=MutuallyExclusiveCallbackGroup())
         # lockstep HAIL: snapshots coupled with the bridge's state (decided once the bridge is there)
         self.bridge_cli = None
         self.coupled: bool | None = False  # None: lockstep HAIL, not decided yet (at start)
