@@ -15,7 +15,7 @@ import pytest
 import yaml
 from harness import python_module, spin_until, wait_until
 
-from hail_sim.snapshot import load_snapshot, read_json_member
+from hail_sim.snapshot import SnapshotStore, load_snapshot, read_json_member
 
 TRIAL = 'uuv_lwv_3kt_hail_demo'
 KEYS = ('battery_j', 'hail_j', 'twin_j', 'charge_c', 'soc', 'periods', 'sim_time_s')
@@ -106,12 +106,24 @@ def test_lockstep_snapshot_holds_the_bench_and_resumes_bit_identical(node_proces
     br_b.stop()
 
     # a fresh bridge that was not restored from that snapshot is refused before the first demand
-    bridge(node_process, emulator(node_process, tmp_path, 'emu_c'), 'bridge_c')
+    ready_c = emulator(node_process, tmp_path, 'emu_c')
+    br_c = bridge(node_process, ready_c, 'bridge_c')
     before = sorted(snaps.glob('*.npz'))
     res = result_of(sim(node_process, 'sim_c', snaps, f'resume_from:={mid}'), 60)
     assert res['exit_code'] == 3 and 'was not restored from' in res['reason'], res
     assert res['periods'] == 200 and res['last_snapshot'] == ''  # no period ran, nothing written
     assert sorted(snaps.glob('*.npz')) == before
+    br_c.stop()
+    # a bridge asked to restore from a plant-only snapshot refuses, load off, and exits
+    plant_only = {k: v for k, v in load_snapshot(mid)[0].items() if k != 'bridge_state'}
+    plain = SnapshotStore(tmp_path / 'plain').save(plant_only, step_index=1, sim_time_s=0.0, config_hash='x')
+    br_d = node_process(python_module('hail_hw_bridge.bridge_node', '--ros-args', '-p', 'bench:=emulated',
+                                      '-p', f'emulator_endpoints:={ready_c}', '-p', f'trial:={TRIAL}',
+                                      '-p', 'lockstep:=true', '-p', 'auto_start:=true',
+                                      '-p', f'restore_from:={plain}'), name='bridge_d')
+    assert br_d.wait_exit(60) != 0
+    assert 'HAIL_BRIDGE_RESTORE_FAILED' in br_d.output() and 'holds no bridge state' in br_d.output()
+    assert '"safe_state_problems": []' in br_d.output()
     # and a bench snapshot cannot be resumed as if it held the plant only
     proc = sim(node_process, 'sim_none', tmp_path / 'snaps_d', f'resume_from:={mid}', 'bridge_state:=none')
     assert proc.wait_exit(60) == 2 and 'holds a bridge state' in proc.output()

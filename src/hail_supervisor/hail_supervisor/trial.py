@@ -250,6 +250,11 @@ class TrialRunner:
         if rc in (0, 3):  # it finished and said so: the supervisor ends the trial
             self._say(f'the sim has finished (exit code {rc}): not restarted')
             return
+        if not self.pure and self.timing == 'realtime':
+            # the bridge has gone to its safe state (command watchdog) and real time cannot be
+            # replayed: a new sim alone would only meet a tripped bridge
+            raise TrialError('the sim was lost in a realtime HAIL run: not restartable (the bridge '
+                             'is in its safe state; restarts need lockstep on the emulated bench)')
         if self.lockstep_bench and rc is None:
             # silent but running: in lockstep it waits for the bridge, and its own reply timeout
             # ends the run if the bridge is gone (a lost bridge fails the trial; no restart)
