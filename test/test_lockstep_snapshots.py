@@ -129,6 +129,52 @@ def test_lockstep_snapshot_holds_the_bench_and_resumes_bit_identical(node_proces
     assert proc.wait_exit(60) == 2 and 'holds a bridge state' in proc.output()
 
 
+def test_a_snapshot_taken_while_paused_resumes_with_the_held_reply(node_process, rclpy_node, tmp_path):
+    """Paused, the sim holds the bridge's reply to its pending demand (the bridge then gets 0 A
+    keep-alives): the snapshot holds that reply, and the resumed run uses it instead of sending the
+    demand again. Keep-alives are wall-time paced, so a paused run is close to, not bit-identical
+    with, its resumed twin."""
+    from std_srvs.srv import SetBool, Trigger
+    snaps = tmp_path / 'snaps'
+    br_a = bridge(node_process, emulator(node_process, tmp_path, 'emu_a'), 'bridge_a')
+    sim_a = sim(node_process, 'sim_a', snaps)
+    request_snapshot(rclpy_node, sim_a)  # the run is going
+    cli = {k: rclpy_node.create_client(t, f'/hail/sim/{k}')
+           for k, t in (('pause', SetBool), ('snapshot', Trigger))}
+
+    def call(key, req):
+        fut = cli[key].call_async(req)
+        spin_until(rclpy_node, fut.done, 20, f'{key} reply')
+        return fut.result()
+
+    assert call('pause', SetBool.Request(data=True)).success
+    snap = call('snapshot', Trigger.Request())
+    assert snap.success, snap.message
+    assert call('pause', SetBool.Request(data=False)).success
+    paused_run = result_of(sim_a)
+    assert paused_run['exit_code'] == 0 and paused_run['periods'] == 600
+    arrays, meta = load_snapshot(snap.message)
+    held = read_json_member(arrays, 'held_reply')
+    assert held and held['stamp_ns'] == read_json_member(arrays, 'bridge_state')['core']['last_stamp']
+    br_a.stop()  # one bridge on the graph at a time
+
+    br_b = bridge(node_process, emulator(node_process, tmp_path, 'emu_b'), 'bridge_b',
+                  f'restore_from:={snap.message}')
+    resumed = result_of(sim(node_process, 'sim_b', tmp_path / 'snaps_b', f'resume_from:={snap.message}'))
+    assert resumed['exit_code'] == 0 and resumed['periods'] == 600 and resumed['duplicates'] == 0, \
+        (resumed['reason'], br_b.output_tail())
+    for k in ('hail_j', 'charge_c', 'soc'):
+        assert resumed[k] == pytest.approx(paused_run[k], rel=1e-3), k
+    print(f"paused run vs resumed from its paused snapshot: hail_j {paused_run['hail_j']!r} / "
+          f"{resumed['hail_j']!r}, charge_c {paused_run['charge_c']!r} / {resumed['charge_c']!r}")
+    # the held demand was not sent again: the restored bridge answered only the later ones
+    br_b.stop()
+    exit_info = json.loads(br_b.output().split('HAIL_BRIDGE_EXIT ', 1)[1].splitlines()[0])
+    saved_demands = read_json_member(arrays, 'bridge_state')['node']['n_demands']
+    later = 600 - (held['stamp_ns'] // 10_000_000 + 1)
+    assert exit_info['demands'] == saved_demands + later
+
+
 def _trial_yaml(tmp_path: Path) -> Path:
     trial = yaml.safe_load((resources.files('hail_sim') / 'config' / 'trials' / f'{TRIAL}.yaml').read_text())
     trial['limits'] = {'stale_after': '0.5 s', 'lost_after': '1.5 s'}

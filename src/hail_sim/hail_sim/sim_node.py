@@ -17,7 +17,8 @@ PAUSED_TICK_S wall seconds, so a live view and the supervisor's silence checks s
 In lockstep HAIL against a bridge that offers /hail/bridge/state (the emulated bench), every
 snapshot is taken at a period boundary (the bridge has answered demand j and waits for j+1) and
 holds the bridge's complete state, the emulator's included, next to the plant arrays; a snapshot
-that cannot get it ends the run (no partial snapshot), and one asked for while paused is refused.
+that cannot get it ends the run (no partial snapshot); one asked for while paused also holds the
+reply held for the pending demand, which a run resumed from it uses instead of asking again.
 Resuming from such a snapshot needs a bridge restored from the same file (bridge parameter
 restore_from); the sim checks that before its first demand. On finishing it prints one line
 `HAIL_SIM_RESULT {json}` and exits 0 (duration, SOC stop, stop request) or 3 (bridge trip,
@@ -65,6 +66,13 @@ PARAMETERS = {
 }
 
 EXIT_OK, EXIT_FAILED = 0, 3
+
+
+class _Yield:
+    """`await _Yield()` in a coroutine callback: give the executor one turn."""
+
+    def __await__(self):
+        yield
 PAUSED_TICK_S = 0.1  # wall seconds between telemetry repeats (and keep-alives) while paused
 
 
@@ -127,6 +135,7 @@ class SimNode:
         self.store = SnapshotStore(p['snapshot_dir'], keep=p['snapshot_keep']) if p['snapshot_dir'] else None
         self.resumed_from = ''
         self.resume_bridge = None  # the bridge state in the snapshot resumed from
+        self.resume_held: r.PackFeedback | None = None  # its held reply (a paused snapshot)
         if p['resume_from']:
             path = self.store.latest() if p['resume_from'] == 'latest' and self.store else p['resume_from']
             if path is None:
@@ -135,6 +144,10 @@ class SimNode:
             self.loop.restore_arrays(arrays)
             self.resumed_from = str(path)
             self.resume_bridge = read_json_member(arrays, 'bridge_state')
+            held = read_json_member(arrays, 'held_reply')
+            if held is not None:
+                held['health'] = r.PackHealth(held['health'])
+                self.resume_held = r.PackFeedback(**held)
         period = self.loop.period_ns * 1e-9
         self.telemetry_every = max(1, round(1.0 / (p['telemetry_rate_hz'] * period)))
         self.snapshot_every = round(p['snapshot_period_s'] / period) if p['snapshot_period_s'] > 0 else 0
@@ -293,12 +306,20 @@ class SimNode:
         if self.timing != 'realtime':
             self.pub['clock'].publish(r.ClockTick(self.loop.stamp_ns))
 
-    def _snapshot(self, reason: str, bridge_state: dict | None = None) -> str:
+    def _snapshot(self, reason: str, bridge_state: dict | None = None,
+                  held_reply: r.PackFeedback | None = None) -> str:
         from .snapshot import json_member
 
         arrays = self.loop.state_arrays()
         if bridge_state is not None:
             arrays['bridge_state'] = json_member(bridge_state)
+        if held_reply is not None:  # paused: the bridge's answer to the pending demand
+            arrays['held_reply'] = json_member({'stamp_ns': held_reply.stamp_ns,
+                                                'voltage_v': held_reply.voltage_v,
+                                                'current_a': held_reply.current_a,
+                                                'temperature_c': held_reply.temperature_c,
+                                                'health': int(held_reply.health),
+                                                'load_on': bool(held_reply.load_on)})
         path = self.store.save(
             arrays,
             step_index=self.loop.plant.step_index,
@@ -453,6 +474,10 @@ class SimNode:
             self.started = True
             self.wall_start = self.last_progress = time.monotonic()
             demand = self.loop.start()
+            held, self.resume_held = self.resume_held, None
+            if demand is not None and held is not None and held.stamp_ns == demand.stamp_ns:
+                self._lockstep_step(held)  # answered before the (paused) snapshot: not sent again
+                return
             if demand is None:
                 self._finish()
             else:
@@ -562,13 +587,38 @@ class SimNode:
         elif self.done.is_set():
             resp.success, resp.message = False, 'the run has ended'
         elif self.paused:
-            resp.success, resp.message = False, ('paused: a lockstep HAIL snapshot holds the bridge '
-                                                 'state and is taken at a period boundary; resume first')
+            resp.success, resp.message = await self._paused_snapshot()
         else:  # taken at the next period boundary, with the bridge state
             fut = Future()
             self.snapshot_waiters.append(fut)
             resp.success, resp.message = await fut
         return resp
+
+    async def _paused_snapshot(self) -> tuple[bool, str]:
+        """Paused lockstep HAIL: the plant waits with the reply to its pending demand held, and the
+        bridge has answered that demand (and the 0 A keep-alives since, all with its stamp). The
+        snapshot holds the held reply too: a run resumed from it uses that reply instead of
+        sending the demand again. Refused (not written) if the run goes on meanwhile."""
+        from std_srvs.srv import Trigger
+
+        t0, limit = time.monotonic(), self.p['reply_timeout_s']
+        while self.held_fb is None:  # the demand sent before the pause is still being answered
+            if not self.paused or self.done.is_set() or time.monotonic() - t0 > limit:
+                return False, 'paused snapshot: no reply held for the pending demand (not written)'
+            await _Yield()
+        period, held = self.loop.period, self.held_fb
+        fut = self.bridge_cli.call_async(Trigger.Request())
+        while not fut.done():
+            if time.monotonic() - t0 > limit:
+                self.bridge_cli.remove_pending_request(fut)
+                return False, f'paused snapshot: no bridge state within {limit} s (not written)'
+            await _Yield()
+        res = fut.result()
+        if not res.success:
+            return False, f'paused snapshot: the bridge state was not obtained: {res.message}'
+        if not self.paused or self.loop.period != period or self.held_fb is not held:
+            return False, 'paused snapshot: the run went on while it was taken (not written)'
+        return True, self._snapshot('request', bridge_state=json.loads(res.message), held_reply=held)
 
     def _srv_pause(self, req, resp):
         if self.done.is_set():
