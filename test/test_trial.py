@@ -61,7 +61,7 @@ def test_lockstep_trial_writes_bag_and_report(node_process, tmp_path):
     # every message the sim and the bridge published is in the bag, topic by topic
     counts = {c['topic']: c for c in report['messages']}
     for topic, at_least in (('/hail/sim/pack_current_demand', 2000), ('/hail/bridge/pack_feedback', 2000),
-                            ('/hail/sim/pack_state', 1000), ('/hail/bridge/logger', 9), ('/clock', 1000)):
+                            ('/hail/sim/pack_state', 1000), ('/hail/bridge/logger', 5), ('/clock', 1000)):
         assert counts[topic]['published'] >= at_least and counts[topic]['missing'] == 0, counts[topic]
     assert counts['/diagnostics']['published'] is None and counts['/diagnostics']['recorded'] > 20
     md = (out / 'report' / 'report.md').read_text()

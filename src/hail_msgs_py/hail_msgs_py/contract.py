@@ -51,7 +51,9 @@ QOS_EVENTS = QosSpec(reliable=True, transient_local=True, depth=200)
 # the volatile readers ROS tools use. /clock as ROS tools expect it (a reliable writer also serves
 # the best-effort /clock reader of rclpy's TimeSource).
 QOS_DIAGNOSTICS = QosSpec(reliable=True, transient_local=True, depth=5)
-QOS_CLOCK = QosSpec(reliable=True, transient_local=False, depth=10)
+# /clock: depth 100, not rclpy's 10: at 50 Hz of sim time a lockstep run publishes it several
+# hundred times a wall second and the recorder lost a few at depth 10.
+QOS_CLOCK = QosSpec(reliable=True, transient_local=False, depth=100)
 
 
 @dataclass(frozen=True)
