@@ -30,6 +30,8 @@ def main(argv=None) -> int:
     t.add_argument('--latency', type=float, default=0.0, help='emulated load latency, s (GPIB: 0.25)')
     t.add_argument('--seed', type=int, default=1, help='emulator noise seed')
     t.add_argument('--snapshot-period', type=float, default=0.0, help='sim seconds between snapshots')
+    t.add_argument('--overrun-policy', choices=['continue', 'hold', 'trip'], default='trip',
+                   help='realtime: what a late tick does (default trip: the trial fails)')
     t.add_argument('--no-progress', action='store_true')
     t.add_argument('--no-report', action='store_true')
     from .monitor_node import add_arguments

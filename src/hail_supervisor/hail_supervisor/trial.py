@@ -46,6 +46,7 @@ class TrialOptions:
     latency_s: float = 0.0  # emulator: GPIB-like latency on the load
     seed: int = 1
     snapshot_period_s: float = 0.0
+    overrun_policy: str = 'trip'  # realtime: continue | hold | trip
     max_restarts: int = 3
     progress: bool = True
     report: bool = True
@@ -137,6 +138,8 @@ class TrialRunner:
             p['fidelity'] = self.opts.fidelity
         if self.opts.duration_s:
             p['duration_s'] = float(self.opts.duration_s)
+        if self.timing == 'realtime':
+            p['overrun_policy'] = self.opts.overrun_policy
         if self.lockstep_bench:
             p['bridge_state'] = 'required'  # every snapshot holds the bridge's and emulator's state
         if resume:
@@ -401,6 +404,7 @@ def main_trial(args) -> int:
     opts = TrialOptions(trial=args.trial, bench=args.bench, timing=args.timing or '', out=args.out,
                         duration_s=args.duration, fidelity=args.fidelity, imperfections=args.imperfections,
                         latency_s=args.latency, seed=args.seed, snapshot_period_s=args.snapshot_period,
+                        overrun_policy=args.overrun_policy,
                         progress=not args.no_progress, report=not args.no_report)
     try:
         runner = TrialRunner(opts)
