@@ -136,6 +136,7 @@ class DeadlineLoop:
         self.index = -1
         self.overruns = 0
         self.missed_periods = 0
+        self.worst_ns, self.worst_index = 0, 0
         self.histogram = LatenessHistogram()
 
     def wait_next(self) -> Tick:
@@ -151,6 +152,8 @@ class DeadlineLoop:
         woke = monotonic_ns()
         self.index = nxt
         late = woke - deadline
+        if late > self.worst_ns:  # when the worst tick was: start-up, a snapshot, a GC...
+            self.worst_ns, self.worst_index = late, nxt
         self.histogram.add(max(0, late))
         if missed or late > self.overrun_ns:
             self.overruns += 1
@@ -163,6 +166,7 @@ class DeadlineLoop:
             overruns=self.overruns,
             missed_periods=self.missed_periods,
             period_us=self.period_ns / 1e3,
+            worst_at_s=self.worst_index * self.period_ns / 1e9,
         )
 
 

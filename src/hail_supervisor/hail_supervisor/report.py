@@ -59,13 +59,22 @@ def load_bag_series(bag: Path) -> dict:
             events += [(rec.stamp_ns, e) for e in rec.entries]
         elif key == 'diagnostics':
             diags += [e for e in rec.entries if e.name.startswith(contract.SIM_NODE)]
-    stamps = np.array(sorted(set(demands) & set(feedback)), dtype=np.int64)
+    # every demand, with the bench voltage the sim ran on: its own reply, or in realtime, where
+    # a late reply is a missed exchange and the sim holds the last voltage, the newest earlier
+    # reply (by stamp; before the first one, the twin's voltage)
+    stamps = np.array(sorted(demands), dtype=np.int64)
+    fb_stamps = np.array(sorted(feedback), dtype=np.int64)
+    held = np.searchsorted(fb_stamps, stamps, side='right') - 1
+    fb = np.array([feedback[s][:2] for s in fb_stamps], dtype=float).reshape(-1, 2)
+    v_twin = np.array([demands[s][1] for s in stamps])
+    v_hail = np.where(held >= 0, fb[np.maximum(held, 0), 0] if len(fb) else np.nan, v_twin)
     return {
         't': stamps * 1e-9,
         'i_demand': np.array([demands[s][0] for s in stamps]),
-        'v_twin': np.array([demands[s][1] for s in stamps]),
-        'v_hail': np.array([feedback[s][0] for s in stamps]),
-        'i_measured': np.array([feedback[s][1] for s in stamps]),
+        'v_twin': v_twin,
+        'v_hail': v_hail,
+        'i_measured': np.where(held >= 0, fb[np.maximum(held, 0), 1] if len(fb) else np.nan, np.nan),
+        'answered': len(set(demands) & set(feedback)),
         'unanswered': len(set(demands) - set(feedback)),
         'logger': np.array(sorted(logger), dtype=float).reshape(-1, 3),
         'test_pack': np.array(sorted(test_pack), dtype=float).reshape(-1, 4),
@@ -173,7 +182,7 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
     (out / 'report.json').write_text(json.dumps({
         'messages': counts,
         'energy': rows[0], 'charge': charge_rows[0], 'unanswered_demands': s['unanswered'],
-        'recorded_exchanges': int(len(t)), 'sim_exchanges': published,
+        'recorded_exchanges': int(len(t)), 'answered_exchanges': s['answered'], 'sim_exchanges': published,
         'sim_own_hail_Wh': run_json.get('sim', {}).get('hail_j', math.nan) * wh}, indent=2))
     return out
 
@@ -245,11 +254,14 @@ def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[
              '|---|---|---|---|---|---|',
              f"| {q['trial']} | {_fmt(q['Q_HAIL_C'])} | {_fmt(q['Q_logger_C'])} | {_fmt(q['Q_Sim_C'])} | "
              f"{_fmt(q['err_HAIL_vs_Sim_pct'])} | {_fmt(q['err_logger_vs_Sim_pct'])} |", '',
-             f"Loop exchanges in the bag: {len(s['t'])} answered, {s['unanswered']} unanswered"
+             f"Loop exchanges in the bag: {s['answered']} answered, {s['unanswered']} unanswered"
              + (f"; the sim made {published}" if published is not None else '') + '.'
-             + (' **The bag misses exchanges: the table above is computed from what was recorded; '
+             + (' **The bag misses demands: the table above is computed from what was recorded; '
                 f"the sim's own HAIL energy is {run_json['sim']['hail_j'] / 3600:.4f} Wh.**"
-                if published is not None and published != len(s['t']) else ''), '',
+                if published is not None and published != len(s['t']) else '')
+             + (' Unanswered demands are missed exchanges (realtime: the reply came too late and '
+                'the sim held the last bench voltage); the HAIL figures hold it the same way.'
+                if s['unanswered'] else ''), '',
              '## Messages published and recorded', '',
              '| topic | published | recorded | missing |', '|---|---|---|---|']
     for c in counts:
