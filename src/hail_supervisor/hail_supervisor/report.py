@@ -166,8 +166,14 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
         'err_HAIL_vs_logger_pct': _err(hail_j, logger_j)})
     hail_c = float(np.sum(s['i_demand']) * period) / m_sim if len(t) else math.nan
     sim_c = sim['charge_c'] / m_sim if sim else math.nan
-    charge_rows.append({'trial': rows[0]['trial'], 'Q_HAIL_C': hail_c, 'Q_logger_C': logger_c,
-                        'Q_Sim_C': sim_c, 'err_HAIL_vs_Sim_pct': _err(hail_c, sim_c),
+    # the real pack's charge as the bridge measured it at every reply (the load's current only
+    # changes when a command arrives, so between replies it holds): the seed's "Real Pack". The
+    # 2 s logger samples a fast drive cycle too sparsely for a charge count of its own.
+    meas = np.nan_to_num(s['i_measured'], nan=0.0)
+    measured_c = float(np.sum(meas) * period) / m_sim if len(t) else math.nan
+    charge_rows.append({'trial': rows[0]['trial'], 'Q_HAIL_C': hail_c, 'Q_measured_C': measured_c,
+                        'Q_logger_C': logger_c, 'Q_Sim_C': sim_c, 'err_HAIL_vs_Sim_pct': _err(hail_c, sim_c),
+                        'err_measured_vs_Sim_pct': _err(measured_c, sim_c),
                         'err_logger_vs_Sim_pct': _err(logger_c, sim_c)})
     for name, table in (('energy.csv', rows), ('charge.csv', charge_rows)):
         with open(out / name, 'w', newline='') as f:
@@ -250,10 +256,14 @@ def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[
              f"{_fmt(e['err_HAIL_vs_Sim_pct'])} | {_fmt(e['err_logger_vs_Sim_pct'])} | "
              f"{_fmt(e['err_HAIL_vs_logger_pct'])} |", '',
              '## Charge withdrawn from one string (as seed table 3.3)', '',
-             '| trial | HAIL [C] | logger [C] | Sim [C] | HAIL vs Sim [%] | logger vs Sim [%] |',
-             '|---|---|---|---|---|---|',
-             f"| {q['trial']} | {_fmt(q['Q_HAIL_C'])} | {_fmt(q['Q_logger_C'])} | {_fmt(q['Q_Sim_C'])} | "
-             f"{_fmt(q['err_HAIL_vs_Sim_pct'])} | {_fmt(q['err_logger_vs_Sim_pct'])} |", '',
+             '| trial | HAIL [C] | measured [C] | logger [C] | Sim [C] | HAIL vs Sim [%] '
+             '| measured vs Sim [%] | logger vs Sim [%] |',
+             '|---|---|---|---|---|---|---|---|',
+             '| ' + ' | '.join([q['trial']] + [_fmt(q[k]) for k in (
+                 'Q_HAIL_C', 'Q_measured_C', 'Q_logger_C', 'Q_Sim_C', 'err_HAIL_vs_Sim_pct',
+                 'err_measured_vs_Sim_pct', 'err_logger_vs_Sim_pct')]) + ' |', '',
+             'HAIL: the demanded charge; measured: the test pack\'s current as the bridge read it at each '
+             'reply, scaled to one string; logger: the 2 s logger.', '',
              f"Loop exchanges in the bag: {s['answered']} answered, {s['unanswered']} unanswered"
              + (f"; the sim made {published}" if published is not None else '') + '.'
              + (' **The bag misses demands: the table above is computed from what was recorded; '
