@@ -66,25 +66,28 @@ class Supervisor:
         self.sequence_started = threading.Event()
         self.done = threading.Event()
         self.exit_code = EXIT_COMPLETE
-        now = time.monotonic
         mon = self.monitor
-        create_record_subscription(node, 'sim_pack_state', lambda s: self._handle(mon.on_sim_pack(s, now())))
-        create_record_subscription(node, 'test_pack_state',
-                                   lambda s: self._handle(self.monitor.on_test_pack(s, now())))
-        create_record_subscription(node, 'test_pack_temperature',
-                                   lambda t: self._handle(self.monitor.on_temperature(t, now())))
-        create_record_subscription(node, 'pack_feedback', lambda f: self._handle(mon.on_feedback(f, now())))
+        # Two nodes, two executors. The data (subscriptions, timers) on a single-threaded one:
+        # rclpy's multi-threaded executor spins on entities whose callbacks are still running,
+        # which cost 80 % of a core at 100 Hz of feedback and delayed operator commands by 0.5 s.
+        # Services and clients on a second node with a multi-threaded executor: a service call
+        # forwarded to the sim blocks one thread while another completes the reply.
+        self.ops = Node(f'{contract.SUPERVISOR_NODE}_operator')
+        self.data_lock = threading.Lock()  # the data callbacks and the diagnostics timer
+        for key, check in (('sim_pack_state', mon.on_sim_pack), ('test_pack_state', mon.on_test_pack),
+                           ('test_pack_temperature', mon.on_temperature), ('pack_feedback', mon.on_feedback)):
+            create_record_subscription(node, key, self._checked(check))
         create_record_subscription(node, 'diagnostics', self._on_diagnostics)
         self.sim_finished = False
         # once the trial is ending, silence is expected: stop checking it
-        node.create_timer(self.check_period, lambda: None if self.sequence_started.is_set()
-                          else self._handle(self.monitor.check_silence(now())))
-        node.create_service(Trigger, contract.SERVICES['safe_stop'].name, self._srv_safe_stop,
-                            callback_group=self.group)
-        node.create_service(SetBool, contract.SERVICES['operator_pause'].name, self._srv_pause,
-                            callback_group=self.group)
-        node.create_service(Trigger, contract.SERVICES['operator_snapshot'].name, self._srv_snapshot,
-                            callback_group=self.group)
+        node.create_timer(self.check_period, self._check_silence)
+        ops = self.ops
+        ops.create_service(Trigger, contract.SERVICES['safe_stop'].name, self._srv_safe_stop,
+                           callback_group=self.group)
+        ops.create_service(SetBool, contract.SERVICES['operator_pause'].name, self._srv_pause,
+                           callback_group=self.group)
+        ops.create_service(Trigger, contract.SERVICES['operator_snapshot'].name, self._srv_snapshot,
+                           callback_group=self.group)
         self.diagnostics = RecordPublisher(node, 'diagnostics')
         node.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, self._publish_diagnostics)
         self.paused = False
@@ -110,6 +113,18 @@ class Supervisor:
         else:
             self.log.info(f'{name}: {message}')
 
+    def _checked(self, check):
+        def callback(record):
+            with self.data_lock:
+                self._handle(check(record, time.monotonic()))
+        return callback
+
+    def _check_silence(self) -> None:
+        if self.sequence_started.is_set():
+            return
+        with self.data_lock:
+            self._handle(self.monitor.check_silence(time.monotonic()))
+
     def _handle(self, events: list[LimitEvent]) -> None:
         for e in events:
             st = e.to_status()
@@ -121,6 +136,10 @@ class Supervisor:
                 self.monitor.rearm(e.kind)
 
     def _on_diagnostics(self, rep: r.DiagnosticsReport) -> None:
+        with self.data_lock:
+            self._on_diagnostics_locked(rep)
+
+    def _on_diagnostics_locked(self, rep: r.DiagnosticsReport) -> None:
         for e in rep.entries:
             if e.name == f'{contract.SIM_NODE}: loop' and dict(e.values).get('finished') == 'true':
                 failed = dict(e.values).get('exit_code', '0') != '0'
@@ -164,6 +183,10 @@ class Supervisor:
         return resp
 
     def _publish_diagnostics(self) -> None:
+        with self.data_lock:
+            self._publish_diagnostics_locked()
+
+    def _publish_diagnostics_locked(self) -> None:
         now = time.monotonic()
         mon = self.monitor
         ages = tuple((f'{src}_silent_s', f'{now - mon.last_seen[src]:.3f}' if mon.started.get(src)
@@ -197,7 +220,7 @@ class Supervisor:
     def _client(self, srv_type, name: str):
         cli = self._clients.get(name)
         if cli is None:
-            cli = self._clients[name] = self.node.create_client(srv_type, name, callback_group=self.group)
+            cli = self._clients[name] = self.ops.create_client(srv_type, name, callback_group=self.group)
         return cli
 
     def _call(self, srv_type, name: str, request):
@@ -253,12 +276,32 @@ class Supervisor:
         self.done.set()
 
     def spin(self) -> None:
-        from rclpy.executors import MultiThreadedExecutor
-        executor = MultiThreadedExecutor(num_threads=3)
-        executor.add_node(self.node)
-        while not self.done.is_set():
-            executor.spin_once(timeout_sec=0.1)
-        executor.shutdown()
+        from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+        data = SingleThreadedExecutor()
+        data.add_node(self.node)
+        ops = MultiThreadedExecutor(num_threads=2)
+        ops.add_node(self.ops)
+        stop = threading.Event()
+
+        def spin_ops():
+            from hail_msgs_py.ros import shutdown_exceptions
+            try:
+                while not stop.is_set():
+                    ops.spin_once(timeout_sec=0.05)
+            except shutdown_exceptions():
+                pass
+        ops_thread = threading.Thread(target=spin_ops, name='supervisor-ops', daemon=True)
+        ops_thread.start()
+        try:
+            while not self.done.is_set():
+                data.spin_once(timeout_sec=0.1)
+        finally:
+            # out of both executors before anything is destroyed
+            stop.set()
+            ops_thread.join(5.0)
+            ops.shutdown(timeout_sec=1.0)
+            data.shutdown(timeout_sec=1.0)
+            self.ops.destroy_node()
 
     def on_interrupt(self) -> int:
         return self.exit_code if self.done.is_set() else EXIT_FAILED
