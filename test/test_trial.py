@@ -80,6 +80,8 @@ def test_lockstep_trial_writes_bag_and_report(node_process, tmp_path):
             '/hail/supervisor/events', '/clock'} <= topics
     for node in ('sim', 'bridge', 'supervisor', 'recorder'):
         assert (out / 'params' / f'{node}.yaml').exists()
+    # the bridge counts its watchdog in the sim's I/O periods: the averaged plant's 10 ms here
+    assert '"io_period_s": 0.01' in (out / 'logs' / 'bridge.log').read_text()
 
 
 def _emulator_control(out: Path, command: str) -> None:

@@ -32,6 +32,7 @@ PARAMETERS = {
     'emulator_endpoints': "hail-bench --ready-file JSON, for 'emulator:' resources ('' = none)",
     'trial': 'trial name/path: the simulated pack n x m is read from its vehicle ("" = use '
              'sim_series/sim_parallel)',
+    'fidelity': "the sim's fidelity, for the trial's I/O period (\"\" = the trial's own)",
     'sim_series': 'cells in series in the simulated pack (default 7)',
     'sim_parallel': 'strings in parallel in the simulated pack (default 111)',
     'lockstep': 'send the sim time to the emulator before each exchange (default false)',
@@ -84,7 +85,7 @@ class BridgeNode:
         self.node = node = _Node(contract.BRIDGE_NODE)
         self._guard_change_state()
         self.p = {k: node.declare_parameter(k, v).value for k, v in (
-            ('bench', 'emulated'), ('emulator_endpoints', ''), ('trial', ''),
+            ('bench', 'emulated'), ('emulator_endpoints', ''), ('trial', ''), ('fidelity', ''),
             ('sim_series', 7), ('sim_parallel', 111), ('lockstep', False),
             ('auto_start', False), ('telemetry_rate_hz', contract.TELEMETRY_RATE_HZ),
             ('first_command_timeout_s', 30.0), ('watchdog_periods', 0), ('realtime_priority', 0),
@@ -143,7 +144,8 @@ class BridgeNode:
             from hail_sim.config import load_trial
             trial = load_trial(self.p['trial'])
             n, m = trial.vehicle.pack.n_series, trial.vehicle.pack.m_parallel
-            io_period = float(trial.io_period())
+            # the sim's I/O period: the averaged plant may run a longer one (the watchdog counts it)
+            io_period = float(trial.io_period(self.p['fidelity'] or None))
         return PackScaling(n, m, self.bench.test_series, self.bench.test_parallel), io_period
 
     def on_configure(self):

@@ -181,7 +181,8 @@ class TrialRunner:
     def _start_bridge(self, endpoints: str, restore_from: str = '') -> None:
         params = {'bench': str(Path(self.opts.bench).resolve()) if Path(self.opts.bench).exists()
                   else self.opts.bench, 'emulator_endpoints': endpoints, 'trial': self.trial_path,
-                  'lockstep': self.timing == 'lockstep', 'auto_start': True}
+                  'lockstep': self.timing == 'lockstep', 'auto_start': True,
+                  'fidelity': self.opts.fidelity or ''}  # the sim's I/O period, for the watchdog
         if restore_from:
             params['restore_from'] = restore_from
         br = self._node('bridge', 'hail_hw_bridge.bridge_node', params)
