@@ -23,8 +23,9 @@ def hail_trial(node_process, out, *args):
 
 
 def sim_started(out: Path) -> bool:
+    """The sim's loop runs (its readers are matched), not just its process."""
     log = out / 'logs' / 'sim.log'
-    return log.exists() and 'periods' in log.read_text()
+    return log.exists() and 'readers matched: running' in log.read_text()
 
 
 def children_gone(out: Path):

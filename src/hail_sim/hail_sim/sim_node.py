@@ -685,6 +685,7 @@ class SimNode:
         executor = SingleThreadedExecutor()
         executor.add_node(self.node)
         self._wait_for_readers(executor)
+        self.log.info(f'readers matched: running ({self.timing})')
         if self.timing == 'asap':
             self._run_asap(executor)
         elif self.timing == 'lockstep':
