@@ -15,7 +15,6 @@ import os
 import statistics
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -79,22 +78,9 @@ def main() -> int:
 
 
 def command_latencies(n: int) -> dict[str, list[float]]:
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    from hail_supervisor.monitor_node import OperatorClient
-    rclpy.init()
-    node = rclpy.create_node('bench_operator')
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set():
-            ex.spin_once(timeout_sec=0.05)
-    spinner = threading.Thread(target=spin, daemon=True)
-    spinner.start()
-    op = OperatorClient(node)
+    from hail_supervisor.monitor_node import BackgroundNode, OperatorClient
+    graph = BackgroundNode('bench_operator').start()
+    op = OperatorClient(graph.node)
     got = {'pause': [], 'resume': []}
     try:
         op.call('pause')  # the first call also matches the clients
@@ -107,10 +93,7 @@ def command_latencies(n: int) -> dict[str, list[float]]:
                 got[cmd].append(dt)
                 time.sleep(0.2)
     finally:
-        stop.set()
-        spinner.join(2)
-        node.destroy_node()
-        rclpy.try_shutdown()
+        graph.close()
     return got
 
 

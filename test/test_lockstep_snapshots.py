@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 from harness import python_module, spin_until, wait_until
+from test_sim_node import result_of
 
 from hail_sim.snapshot import SnapshotStore, load_snapshot, read_json_member
 
@@ -47,11 +48,6 @@ def sim(node_process, name, snaps, *params):
     for p in params:
         args += ['-p', p]
     return node_process(python_module('hail_sim.sim_node', *args), name=name)
-
-
-def result_of(proc, timeout=180):
-    m = proc.wait_for_output(r'^HAIL_SIM_RESULT (.*)$', timeout=timeout)
-    return json.loads(m.group(1))
 
 
 def request_snapshot(node, sim_proc) -> str:

@@ -22,7 +22,7 @@ def sim_node(node_process, *params, name='sim_node'):
     return node_process(python_module('hail_sim.sim_node', *args), name=name)
 
 
-def result_of(proc, timeout=120):
+def result_of(proc, timeout=180):
     m = proc.wait_for_output(r'^HAIL_SIM_RESULT (.*)$', timeout=timeout)
     return json.loads(m.group(1))
 

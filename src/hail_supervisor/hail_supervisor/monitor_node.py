@@ -71,7 +71,7 @@ class OperatorClient:
         return bool(res.success), res.message, time.monotonic() - t0
 
 
-class _Graph:
+class BackgroundNode:
     """A node spun by a background executor thread (so the main thread can draw or wait)."""
 
     def __init__(self, name: str):
@@ -92,7 +92,7 @@ class _Graph:
         except shutdown_exceptions():
             pass
 
-    def start(self) -> '_Graph':
+    def start(self) -> 'BackgroundNode':
         self.thread.start()
         return self
 
@@ -155,7 +155,7 @@ def run_monitor(args, t0: float) -> int:
     fmt = args.format or ('live' if sys.stdout.isatty() else 'json')
     model = MonitorModel(started_at=t0)
     lock = threading.Lock()
-    graph = _Graph('hail_monitor')
+    graph = BackgroundNode('hail_monitor')
     subscribe_model(graph.node, model, lock)
     operator = OperatorClient(graph.node)
     graph.start()
@@ -227,7 +227,7 @@ def run_monitor(args, t0: float) -> int:
 
 
 def run_command(args) -> int:
-    graph = _Graph('hail_command').start()
+    graph = BackgroundNode('hail_command').start()
     try:
         ok, msg, dt = OperatorClient(graph.node).call(args.command, args.timeout)
     finally:
