@@ -150,6 +150,37 @@ def test_env_respects_explicit_opt_in_and_rejects_typos():
         env.apply_ros_defaults({'ROS_DOMAIN_ID': '232'})
 
 
+def test_every_participant_is_made_after_the_defaults():
+    """rclpy.init only through hail_msgs_py.ros.init, which applies the LOCALHOST defaults first:
+    the trial runner once made its monitoring participant with rclpy.init directly, and from a
+    shell without the variables it announced itself by multicast on eth0."""
+    import re
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    offenders = []
+    for path in [*root.glob('src/*/*/**/*.py'), *root.glob('bench/*.py'), *root.glob('examples/*.py')]:
+        if 'build' in path.parts or path.name == 'ros.py' and path.parent.name == 'hail_msgs_py':
+            continue
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            if re.search(r'\brclpy\.init\(', line) and not line.lstrip().startswith('#'):
+                offenders.append(f'{path.relative_to(root)}:{n}')
+    assert not offenders, offenders
+
+
+def test_ros_init_applies_the_defaults_to_its_own_context():
+    """A helper context (the trial runner's) gets the defaults too, in a shell that has none."""
+    import subprocess
+    import sys
+    code = ('import os, rclpy; from hail_msgs_py import ros; ctx = rclpy.Context(); '
+            "ros.init(['t'], context=ctx); print(os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'], "
+            "os.path.isfile(os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'])); ctx.try_shutdown()")
+    env = {k: v for k, v in os.environ.items()
+           if k not in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'FASTRTPS_DEFAULT_PROFILES_FILE')}
+    out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert out.stdout.split() == ['LOCALHOST', 'True'], out.stderr
+
+
 def test_domain_lease_is_exclusive(tmp_path):
     with env.DomainLease(tmp_path, first=5, last=6) as a, env.DomainLease(tmp_path, first=5, last=6) as b:
         assert {a.domain_id, b.domain_id} == {5, 6}

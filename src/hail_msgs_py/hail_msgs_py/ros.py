@@ -51,17 +51,23 @@ def create_record_subscription(node, topic: str | TopicSpec, callback: Callable,
         qos if qos is not None else qos_profile(spec.qos), **kwargs)
 
 
-def init(args=None):
-    """rclpy.init after the safe environment defaults, with rclpy's SIGINT and SIGTERM handlers.
+def init(args=None, context=None):
+    """rclpy.init after the safe environment defaults: every participant of this process is made
+    after them (the only way HAIL code makes a context).
 
-    On either signal rclpy shuts the context down, so spin() returns or raises
-    KeyboardInterrupt / ExternalShutdownException: nodes catch those (`SHUTDOWN_EXCEPTIONS`)
-    and take their clean exit path.
+    For the global context, with rclpy's SIGINT and SIGTERM handlers: on either signal rclpy
+    shuts the context down, so spin() returns or raises KeyboardInterrupt /
+    ExternalShutdownException; nodes catch those (`SHUTDOWN_EXCEPTIONS`) and take their clean
+    exit path. A given `context` (a helper inside a program with its own signal handling, e.g.
+    the trial runner) gets no handlers.
     """
     apply_ros_defaults()
     import rclpy
     from rclpy.signals import SignalHandlerOptions
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
+    if context is None:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
+    else:
+        rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
     return rclpy
 
 

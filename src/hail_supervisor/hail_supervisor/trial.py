@@ -219,9 +219,11 @@ class TrialRunner:
     # -- monitoring ------------------------------------------------------------------------------
     def _monitor_node(self):
         import rclpy
+        from hail_msgs_py import ros
         from hail_msgs_py.ros import create_record_subscription
         self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, args=['hail_trial'])
+        # its own participant: the same LOCALHOST defaults as the nodes it starts
+        ros.init(['hail_trial'], context=self.ctx)
         node = rclpy.create_node('hail_trial_runner', context=self.ctx)
 
         def on_pack(s):
