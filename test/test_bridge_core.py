@@ -206,6 +206,20 @@ def test_core_closed_loop_analog_seed_bench(core, emu):
     assert emu.load_state()[0] is False
 
 
+def test_adc_spikes_do_not_reach_the_temperature_or_trip(core, emu):
+    """The LM35 shares the DAQ's spiky ADC: 0.5 V spikes are 50 C. With a spike in 3 % of the
+    samples (three times the seed preset) the median keeps the published temperature within the
+    ADC noise of the pack's, and the 45 C trip stays quiet."""
+    emu.control('EMUL:IMP spike_prob,0.03')
+    emu.control('EMUL:IMP spike_v,0.5')
+    core.configure()
+    core.activate()
+    temps = [s.temperature_c for s in run(core, 2000, demand_a=111.0 * 0.5)]
+    pack_c = emu.pack_state()['temperature_c']
+    assert core.trip is None
+    assert max(abs(t - pack_c) for t in temps[10:]) < 1.0, (min(temps), max(temps), pack_c)
+
+
 @pytest.mark.parametrize('core', ['emulated_scpi'], indirect=True)
 def test_core_scpi_bench_and_watchdog(core, emu):
     core.configure()

@@ -97,6 +97,9 @@ def _emulator_state(blob: str) -> dict:
         raise ValueError(f'not an emulator state blob ({exc.__class__.__name__}: {exc})') from exc
 
 
+TEMP_MEDIAN_WINDOW = 7
+
+
 @dataclass
 class CoreSettings:
     io_period_s: float = 0.001
@@ -187,6 +190,9 @@ class BridgeCore:
                                    supply_offset_a=self.supply_current_a,
                                    load_upper_limit_a=upper, quantum_a=s.quantum_a)
         self.median = RunningMedian(s.median_window)
+        # the LM35 shares the voltage channel's ADC and its spikes (+/-0.5 V is +/-50 C): a short
+        # median removes bursts of up to 3 samples before the trip and the published value see it
+        self.temp_median = RunningMedian(TEMP_MEDIAN_WINDOW)
         self.thermal = ThermalTrip(s.trip_c, s.warn_c, s.temp_debounce)
         self.vlimits = VoltageLimits(s.voltage_limits.fault_low_v, s.voltage_limits.warn_low_v,
                                      s.voltage_limits.warn_high_v, s.voltage_limits.fault_high_v,
@@ -210,7 +216,9 @@ class BridgeCore:
                 self.readback['load'] = load.configure(self.s.load_limits).values
                 if sup is not None:
                     self.readback['supply'] = sup.configure(self.s.supply_limits).values
-                t = self._read_temperature(force=True) if self.has_temperature else 25.0
+                t = 25.0
+                for _ in range(TEMP_MEDIAN_WINDOW if self.has_temperature else 0):
+                    t = self._read_temperature(force=True)
                 if not (-20.0 < t < self.s.trip_c):
                     raise InstrumentError(f'temperature sensor reads {t:.2f} C: not plausible or '
                                           f'already at the {self.s.trip_c:g} C trip')
@@ -303,11 +311,12 @@ class BridgeCore:
             extra = getattr(inst.load, 'last_extra', ())
             if len(extra) > inst.temp_from_extra:
                 v = extra[inst.temp_from_extra]
-                self.temperature_c = v / inst.temp_volts_per_c + inst.temp_offset_c
+                self.temperature_c = self.temp_median.update(v / inst.temp_volts_per_c
+                                                             + inst.temp_offset_c)
             return self.temperature_c
         if inst.temperature is not None:
             if force or self.n_steps % self.s.temp_every_n == 0:
-                self.temperature_c = inst.temperature.read_c()
+                self.temperature_c = self.temp_median.update(inst.temperature.read_c())
         elif inst.temp_from_extra is not None:   # force: sample it once through the load
             inst.load.measure()
             return self._read_temperature(False)
@@ -410,6 +419,7 @@ class BridgeCore:
                 'lockstep': self.s.lockstep,
                 'command': self.command.get_state(),
                 'median': self.median.get_state(),
+                'temp_median': self.temp_median.get_state(),
                 'thermal': self.thermal.get_state(),
                 'vlimits': self.vlimits.get_state(),
                 'plausibility': self.plaus.get_state(),
@@ -452,6 +462,7 @@ class BridgeCore:
                                  'an emulator: its time and pack would not match')
             self.command.set_state(st['command'])
             self.median.set_state(st['median'])
+            self.temp_median.set_state(st.get('temp_median', []))
             self.thermal.set_state(st['thermal'])
             self.vlimits.set_state(st['vlimits'])
             self.plaus.set_state(st['plausibility'])
