@@ -99,6 +99,25 @@ def test_lockstep_ends_when_the_bridge_is_lost(rclpy_node, node_process):
     assert proc.poll() == 3 and 'bridge lost' in res['reason']
 
 
+def test_two_bridges_never_run_a_trial(rclpy_node, node_process):
+    """Each bridge drives its own load with every demand: a second one keeps the sim from
+    starting, and one that appears mid-run ends the run (failed, with the reason)."""
+    first, second = BridgePeer(rclpy_node), BridgePeer(rclpy_node)
+    proc = sim_node(node_process, 'mode:=hail', 'start_timeout_s:=3.0', name='sim_two_bridges')
+    spin_until(rclpy_node, lambda: proc.poll() is not None, 60, 'the sim to refuse')
+    assert proc.poll() != 0 and not first.demands and not second.demands
+    assert '2 publish /hail/bridge/pack_feedback' in proc.output()
+    second.answering = False
+    rclpy_node.destroy_publisher(second.pub.publisher)
+    proc = sim_node(node_process, 'mode:=hail', name='sim_one_bridge')
+    spin_until(rclpy_node, lambda: len(first.demands) >= 50, 60, 'the loop to run with one bridge')
+    third = BridgePeer(rclpy_node)
+    spin_until(rclpy_node, lambda: proc.poll() is not None, 30, 'the sim to stop')
+    res = result_of(proc, 5)
+    assert proc.poll() == 3 and '2 bridges answer on /hail/bridge/pack_feedback' in res['reason']
+    assert res['periods'] < 100_000 and third.pub.count < len(first.demands)
+
+
 def test_services_pause_snapshot_stop_and_resume_bit_identical(rclpy_node, node_process, tmp_path):
     from std_srvs.srv import SetBool, Trigger
     bridge = BridgePeer(rclpy_node)

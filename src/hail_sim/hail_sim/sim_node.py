@@ -221,9 +221,14 @@ class SimNode:
         if self.hail:
             if self._reliable_readers('pack_current_demand') < self.p['min_demand_subscribers']:
                 return False
-            if not self.node.count_publishers(contract.TOPICS['pack_feedback'].name):
+            # exactly one: a second bridge would drive a second load with every demand (a dead
+            # bridge's participant can linger in discovery for a while after a restart)
+            if self._bridges() != 1:
                 return False
         return True
+
+    def _bridges(self) -> int:
+        return self.node.count_publishers(contract.TOPICS['pack_feedback'].name)
 
     def _wait_for_readers(self, executor) -> None:
         deadline = time.monotonic() + self.p['start_timeout_s']
@@ -231,8 +236,10 @@ class SimNode:
             if time.monotonic() > deadline:
                 raise TimeoutError(f"readers not matched within {self.p['start_timeout_s']} s "
                                    f"(need {self.p['min_state_subscribers']} on pack_state"
-                                   + (f", {self.p['min_demand_subscribers']} on the demand and a bridge"
-                                      if self.hail else '') + ')')
+                                   + (f", {self.p['min_demand_subscribers']} on the demand and one "
+                                      f"bridge, {self._bridges()} publish "
+                                      f"{contract.TOPICS['pack_feedback'].name}" if self.hail else '')
+                                   + ')')
             executor.spin_once(timeout_sec=0.02)
         if self.bridge_cli is not None:
             try:
@@ -643,6 +650,9 @@ class SimNode:
         return resp
 
     def _publish_diagnostics(self) -> None:
+        if self.hail and self.started and not self.done.is_set() and self._bridges() > 1:
+            self._finish(f"{self._bridges()} bridges answer on {contract.TOPICS['pack_feedback'].name}: "
+                         f'each would drive its own load with every demand', failed=True)
         self.pub['diagnostics'].publish(r.DiagnosticsReport(self.loop.stamp_ns, (self._loop_status(),)))
 
     def _loop_status(self, final: dict | None = None) -> r.StatusEntry:
