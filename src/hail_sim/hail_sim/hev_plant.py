@@ -23,9 +23,9 @@ import math
 import numpy as np
 
 from . import hev_kernel as K
-from .battery import X_SOC, X_TEMP, cell_ocv
+from .battery import X_TEMP, cell_ocv
 from .config import ResolvedTrial
-from .plant import Plant, Snapshot
+from .plant import Plant
 
 
 class HevPeriodOutputs:
@@ -118,39 +118,20 @@ class HevPlant(Plant):
     columns = K.OUT_COLUMNS
     kernel = K
 
-    def __init__(self, rt: ResolvedTrial, fidelity: str | None = None, buffer_periods: int = 1024):
-        fidelity = fidelity or rt.fidelity
-        if fidelity not in ('switching', 'averaged'):
-            raise ValueError(f'unknown fidelity {fidelity!r}')
-        self.rt = rt
-        self.fidelity = fidelity
-        self.mode = K.MODE_SWITCHING if fidelity == 'switching' else K.MODE_AVERAGED
-        self.P, self.n_sub = build_parameters(rt, fidelity)
-        self.h = float(self.P[K.P_H])
-        self.io_period = float(self.P[K.P_TIO])
-        self.CP = rt.cell.to_array()
+    parameters = staticmethod(build_parameters)
+
+    def _setup(self, rt: ResolvedTrial) -> None:
+        """The drive cycle and the rest of the initial state (bus at the pack's OCV)."""
         cyc = rt.mission.schedule()
         self.cycle = cyc
         self.sp_t = np.ascontiguousarray(cyc.time, dtype=np.float64)
         self.sp_v = np.ascontiguousarray(cyc.speed, dtype=np.float64)
         self.sp_g = np.ascontiguousarray(cyc.grade, dtype=np.float64)
-        v = rt.vehicle
-        self.X, self.XI = K.empty_state()
         self.X[K.X_CE] = 1.0
-        xc = self.X[K.X_CELL : K.X_CELL + 5]
-        xc[X_SOC] = v.pack.initial_soc
-        xc[X_TEMP] = v.pack.initial_temperature
-        self.X[K.X_VBAT] = v.pack.n_series * float(cell_ocv(self.CP, xc))
-        self._bx = np.zeros_like(self.X)
-        self._bxi = np.zeros_like(self.XI)
-        self._buf = np.zeros((buffer_periods, K.N_OUT))
-        self._ext = np.full(buffer_periods, np.nan)
+        cell = self.X[K.X_CELL : K.X_CELL + 5]
+        self.X[K.X_VBAT] = rt.vehicle.pack.n_series * float(cell_ocv(self.CP, cell))
 
     # state ---------------------------------------------------------------------------------
-    @property
-    def soc(self) -> float:
-        return float(self.X[K.X_CELL + X_SOC])
-
     @property
     def gear(self) -> int:
         """Engaged gear, 1-based."""
@@ -161,14 +142,6 @@ class HevPlant(Plant):
 
     def cell_temperature(self) -> float:
         return float(self.X[K.X_CELL + X_TEMP])
-
-    def restore(self, snap: Snapshot) -> None:
-        if snap.fidelity != self.fidelity:
-            raise ValueError('snapshot is from another fidelity')
-        if snap.X.shape != self.X.shape or snap.XI.shape != self.XI.shape:
-            raise ValueError('snapshot is from another plant kind')
-        self.X[:] = snap.X
-        self.XI[:] = snap.XI
 
     def magnetic_energy(self) -> float:
         """Energy stored in the machine's inductances now [J]."""
@@ -226,7 +199,6 @@ class HevPlant(Plant):
         return int(self.XI[K.XI_NSHIFT])
 
     # stepping ------------------------------------------------------------------------------
-    kernel = K
     outputs_class = HevPeriodOutputs
 
     def _run_kernel(self, n: int, ext: np.ndarray) -> int:

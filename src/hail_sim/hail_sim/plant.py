@@ -154,13 +154,29 @@ class Plant:
         fidelity = fidelity or rt.fidelity
         if fidelity not in ('switching', 'averaged'):
             raise ValueError(f'unknown fidelity {fidelity!r}')
+        K = self.kernel
         self.rt = rt
         self.fidelity = fidelity
         self.mode = K.MODE_SWITCHING if fidelity == 'switching' else K.MODE_AVERAGED
-        self.P, self.n_sub = build_parameters(rt, fidelity)
+        self.P, self.n_sub = self.parameters(rt, fidelity)
         self.h = float(self.P[K.P_H])
         self.io_period = float(self.P[K.P_TIO])
         self.CP = rt.cell.to_array()
+        self.X, self.XI = K.empty_state()
+        xc = self.X[K.X_CELL : K.X_CELL + 5]
+        xc[X_SOC] = rt.vehicle.pack.initial_soc
+        xc[X_TEMP] = rt.vehicle.pack.initial_temperature
+        self._setup(rt)
+        self._bx = np.zeros_like(self.X)
+        self._bxi = np.zeros_like(self.XI)
+        self._buf = np.zeros((buffer_periods, K.N_OUT))
+        self._ext = np.full(buffer_periods, np.nan)
+
+    parameters = staticmethod(build_parameters)
+
+    def _setup(self, rt: ResolvedTrial) -> None:
+        """The vehicle's inputs (propeller map, speed profile, payload schedule) and the rest of
+        its initial state."""
         v = rt.vehicle
         self.tw = np.asarray(v.propeller.omega, dtype=np.float64)
         self.tt = np.asarray(v.propeller.torque, dtype=np.float64)
@@ -173,21 +189,13 @@ class Plant:
         self.pl_t1 = np.array([s.end for s in sched], dtype=np.float64)
         self.pl_rep = np.array([s.repeat_every or 0.0 for s in sched], dtype=np.float64)
         self.pl_p = np.array([powers[s.load] for s in sched], dtype=np.float64)
-        self.X, self.XI = K.empty_state()
-        self.X[K.X_V] = v.hull.init_speed
-        self.X[K.X_C] = 1.0
-        xc = self.X[K.X_CELL : K.X_CELL + 5]
-        xc[X_SOC] = v.pack.initial_soc
-        xc[X_TEMP] = v.pack.initial_temperature
-        self._bx = np.zeros_like(self.X)
-        self._bxi = np.zeros_like(self.XI)
-        self._buf = np.zeros((buffer_periods, K.N_OUT))
-        self._ext = np.full(buffer_periods, np.nan)
+        self.X[self.kernel.X_V] = v.hull.init_speed
+        self.X[self.kernel.X_C] = 1.0
 
     # state ---------------------------------------------------------------------------------
     @property
     def step_index(self) -> int:
-        return int(self.XI[K.XI_K])
+        return int(self.XI[self.kernel.XI_K])
 
     @property
     def t(self) -> float:
@@ -195,11 +203,11 @@ class Plant:
 
     @property
     def soc(self) -> float:
-        return float(self.X[K.X_CELL + X_SOC])
+        return float(self.X[self.kernel.X_CELL + X_SOC])
 
     @property
     def status(self) -> int:
-        return int(self.XI[K.XI_STATUS])
+        return int(self.XI[self.kernel.XI_STATUS])
 
     def snapshot(self) -> Snapshot:
         return Snapshot(self.X.copy(), self.XI.copy(), self.fidelity)
@@ -207,6 +215,8 @@ class Plant:
     def restore(self, snap: Snapshot) -> None:
         if snap.fidelity != self.fidelity:
             raise ValueError('snapshot is from another fidelity')
+        if snap.X.shape != self.X.shape or snap.XI.shape != self.XI.shape:
+            raise ValueError('snapshot is from another plant kind')
         self.X[:] = snap.X
         self.XI[:] = snap.XI
 
@@ -228,8 +238,8 @@ class Plant:
 
     # stepping ------------------------------------------------------------------------------
     # Subclasses (the HEV plant) set their kernel module and outputs class and override
-    # _run_kernel; buffer handling, input checks and failure reporting stay here, once.
-    kernel = K
+    # _setup, parameters and _run_kernel; buffer handling, input checks and failure reporting
+    # stay here, once.
     outputs_class = PeriodOutputs
 
     def _run_kernel(self, n: int, ext: np.ndarray) -> int:
