@@ -52,6 +52,7 @@ from .uuv_kernel import (
     ST_RUNAWAY,
     ST_SOC_STOP,
     STATUS_TEXT,
+    hysteresis_inverter,
 )
 
 # ---- parameter array P ------------------------------------------------------------------------
@@ -355,24 +356,8 @@ def _steps_switching(P, X, XI, vdc, ids_c, iqs_c, wsl, f_brake, grade, n_sub):
         ra = ra_
         rb = -0.5 * ra_ + SQ3_2 * rb_
         rc = -ra - rb
-        if ia > ra + band:
-            sa = 0
-        elif ia < ra - band:
-            sa = 1
-        if ib > rb + band:
-            sb = 0
-        elif ib < rb - band:
-            sb = 1
-        if ic > rc + band:
-            sc = 0
-        elif ic < rc - band:
-            sc = 1
-        da = rig * ia + (vf if ia > 0.0 else (-vf if ia < 0.0 else 0.0))
-        db = rig * ib + (vf if ib > 0.0 else (-vf if ib < 0.0 else 0.0))
-        dc = rig * ic + (vf if ic > 0.0 else (-vf if ic < 0.0 else 0.0))
-        va = vdc * sa - da
-        vb = vdc * sb - db
-        vc = vdc * sc - dc
+        sa, sb, sc, va, vb, vc, da, db, dc = hysteresis_inverter(ia, ib, ic, ra, rb, rc, band, sa, sb, sc,
+                                                                 rig, vf, vdc)
         val = (2.0 * va - vb - vc) * (1.0 / 3.0)
         vbe = (vb - vc) * INV_SQ3
         wr = pp * wm

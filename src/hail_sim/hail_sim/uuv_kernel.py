@@ -206,6 +206,29 @@ def payload_power(t, pl_t0, pl_t1, pl_rep, pl_p):
     return p
 
 
+@njit(cache=True, nogil=True, inline='always')
+def hysteresis_inverter(ia, ib, ic, ra, rb, rc, band, sa, sb, sc, rig, vf, vdc):
+    """One step of the two-level inverter under hysteresis current control (both vehicles):
+    a leg switches when its phase current leaves its reference +/- band, and drops
+    rig * i + vf * sign(i) (IGBT or diode). Returns the switch states, leg voltages and drops."""
+    if ia > ra + band:
+        sa = 0
+    elif ia < ra - band:
+        sa = 1
+    if ib > rb + band:
+        sb = 0
+    elif ib < rb - band:
+        sb = 1
+    if ic > rc + band:
+        sc = 0
+    elif ic < rc - band:
+        sc = 1
+    da = rig * ia + (vf if ia > 0.0 else (-vf if ia < 0.0 else 0.0))
+    db = rig * ib + (vf if ib > 0.0 else (-vf if ib < 0.0 else 0.0))
+    dc = rig * ic + (vf if ic > 0.0 else (-vf if ic < 0.0 else 0.0))
+    return sa, sb, sc, vdc * sa - da, vdc * sb - db, vdc * sc - dc, da, db, dc
+
+
 @njit(cache=True, nogil=True)
 def _steps_switching(P, X, XI, tw, tt, iqref, idref, n_sub):
     h = P[P_H]
@@ -251,24 +274,8 @@ def _steps_switching(P, X, XI, tw, tt, iqref, idref, n_sub):
         ra = iqref * c + idref * s
         rb = iqref * cb + idref * sbb
         rc = -ra - rb
-        if ia > ra + band:
-            sa = 0
-        elif ia < ra - band:
-            sa = 1
-        if ib > rb + band:
-            sb = 0
-        elif ib < rb - band:
-            sb = 1
-        if ic > rc + band:
-            sc = 0
-        elif ic < rc - band:
-            sc = 1
-        da = rig * ia + (vf if ia > 0.0 else (-vf if ia < 0.0 else 0.0))
-        db = rig * ib + (vf if ib > 0.0 else (-vf if ib < 0.0 else 0.0))
-        dc = rig * ic + (vf if ic > 0.0 else (-vf if ic < 0.0 else 0.0))
-        va = vdc * sa - da
-        vb = vdc * sb - db
-        vc = vdc * sc - dc
+        sa, sb, sc, va, vb, vc, da, db, dc = hysteresis_inverter(ia, ib, ic, ra, rb, rc, band, sa, sb, sc,
+                                                                 rig, vf, vdc)
         vac = va - vc
         vbc = vb - vc
         vq = (2.0 / 3.0) * (vac * c + vbc * cb)
