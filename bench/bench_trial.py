@@ -2,7 +2,12 @@
 
     python bench/bench_trial.py lockstep-12h   # LWV 3 kn 12 h HAIL trial, lockstep, 0.5 s I/O
     python bench/bench_trial.py realtime [s]   # 1 kHz realtime HAIL for s seconds (default 600)
-    python bench/bench_trial.py seed-errors    # 1 h LWV 3 kn lockstep with the seed's imperfections
+    python bench/bench_trial.py seed-errors [seeds] [cases]
+        # the seed's four UUV trial sets (tables 4.4-4.7), whole missions, lockstep at a 0.5 s I/O
+        # period, with the seed's imperfections; one emulator seed per trial (default 1-5)
+    python bench/bench_trial.py gpib-mechanisms
+        # what could make the seed's GPIB bench lose 15 % of a UDDS's charge: candidate
+        # mechanisms applied to the pure Sim's string current (10 ms samples), no bench
 
 Each runs `hail trial` as a user would and prints the figures from its run.json and report.
 """
@@ -46,6 +51,88 @@ def show(run, report, wall):
               f"scheduling {sim.get('scheduling', {}).get('scheduler')}")
 
 
+# the seed's trial sets: our trial, and the seed's logger ("DAQ") vs Sim errors (tables 4.4-4.7)
+SEED_TABLES = {
+    'uuv_lwv_3kt_12h': (1.8337, 0.8495, 1.6406, 1.6155, 3.1525),
+    'uuv_lwv_5kt': (2.0177, 0.9352, 0.9217, 0.7470, 0.6864),
+    'uuv_mp_3kt_12h': (0.0812, 0.9459, 0.7771, 0.8408, 1.0594),
+    'uuv_mp_5kt': (0.9389, 0.9859, 0.9637, 0.9451, 0.8836),
+}
+
+
+def seed_errors(seeds: list[int], cases: list[str]) -> None:
+    """Whole missions with the seed's imperfections, one emulator seed per trial, as the seed's
+    five trials per table. The averaged plant at a 0.5 s I/O period (the longest the speed loop
+    allows; the missions are steady and the seed's logger sampled every 2 s): 12 h in about 10 min."""
+    import yaml
+    rows = []
+    for case in cases:
+        cfg = yaml.safe_load((Path('config/trials') / f'{case}.yaml').read_text())
+        cfg['name'] = f'{case}_hail'
+        cfg['sim'].update(fidelity='averaged', averaged_io_period='500 ms')
+        cfg['output'].update(decimation_period='10 s', plots=False)
+        path = Path(tempfile.mkdtemp(prefix='hail-bench-')) / f'{case}.yaml'
+        path.write_text(yaml.safe_dump(cfg))
+        for seed in seeds:
+            run, report, wall = hail_trial(str(path), '--bench', 'emulated', '--timing', 'lockstep',
+                                           '--imperfections', 'seed', '--seed', str(seed))
+            e = report.get('energy', {})
+            rows.append((case, seed, run['outcome'], wall, e.get('err_HAIL_vs_Sim_pct'),
+                         e.get('err_logger_vs_Sim_pct'), e.get('err_HAIL_vs_logger_pct')))
+            print(rows[-1], flush=True)
+    print('\n| trial | --seed | outcome | wall s | HAIL vs Sim | logger vs Sim | HAIL vs logger '
+          '| seed logger vs Sim |')
+    print('| --- | --- | --- | --- | --- | --- | --- | --- |')
+    for case, seed, outcome, wall, hs, ls, hl in rows:
+        seed_range = SEED_TABLES[case]
+        print(f'| {case} | {seed} | {outcome} | {wall:.0f} | {hs:.4f} % | {ls:.3f} % | {hl:.3f} % | '
+              f'{min(seed_range):.2f}-{max(seed_range):.2f} % |')
+    for case in cases:
+        errs = [abs(r[5]) for r in rows if r[0] == case and r[5] is not None]
+        if errs:
+            print(f'{case}: |logger vs Sim| {min(errs):.2f}-{max(errs):.2f} %, '
+                  f'mean {sum(errs) / len(errs):.2f} % '
+                  f'(seed {min(SEED_TABLES[case]):.2f}-{max(SEED_TABLES[case]):.2f} %, mean '
+                  f'{sum(SEED_TABLES[case]) / 5:.2f} %)')
+
+
+def gpib_mechanisms() -> None:
+    """The seed's GPIB load lost 15.05 % of the charge (424.5 vs 499.7 C, table 3.2). Apply
+    candidate mechanisms to the Sim's per-string current of one UDDS and print the charge each
+    leaves. A mean deficit of 75.2 C / 1369 s = 55 mA over the whole cycle is what has to appear."""
+    import numpy as np
+    import yaml
+    cfg = yaml.safe_load(Path('config/trials/hev_udds.yaml').read_text())
+    out = Path(tempfile.mkdtemp(prefix='hail-bench-'))
+    cfg['output'].update(dir=str(out / 'sim'), decimation_period='10 ms', plots=False)
+    (out / 'hev_udds.yaml').write_text(yaml.safe_dump(cfg))
+    subprocess.run([sys.executable, '-m', 'hail_sim.cli', 'run', str(out / 'hev_udds.yaml'),
+                    '--fidelity', 'averaged', '--no-plots', '--no-progress'], check=True,
+                   stdout=subprocess.DEVNULL)
+    d = np.load(out / 'sim' / 'timeseries.npz')
+    dt = float(d['t'][1] - d['t'][0])
+    i = d['i_bat'] / yaml.safe_load(Path('config/vehicles/hev.yaml').read_text())['pack']['m_parallel']
+    ref = i.sum() * dt
+    k = int(round(0.25 / dt))
+    held = np.repeat(i[::k], k)[:len(i)]                          # a sample every 0.25 s
+    delayed = np.concatenate([np.zeros(int(round(0.5 / dt))), held])[:len(i)]
+    rows = [
+        ('Sim (per string)', ref),
+        ('sampled every 0.25 s, 0.5 s round trip (the seed\'s description)', delayed.sum() * dt),
+        ('load on its 6 A range: string current clipped at 3 A', np.clip(i, -3.0, 3.0).sum() * dt),
+        ('commands every 0.25 s, each taking 0.3 s, queued; the trial ends first',
+         i[:int(len(i) * 0.25 / 0.3)].sum() * dt),
+        ('setpoint rounded to 0.1 A (3 A supply offset)',
+         (np.round((held + 3.0) / 0.1) * 0.1 - 3.0).sum() * dt),
+        ('setpoint truncated to 0.1 A (3 A supply offset)',
+         (np.floor((held + 3.0) / 0.1) * 0.1 - 3.0).sum() * dt),
+    ]
+    print('| mechanism | charge [C] | vs Sim |\n| --- | --- | --- |')
+    for name, c in rows:
+        print(f'| {name} | {c:.1f} | {100 * (c / ref - 1):+.1f} % |')
+    print('| the seed\'s GPIB bench (table 3.2) | 424.5 of 499.7 | -15.05 % |')
+
+
 def main():
     what = sys.argv[1] if len(sys.argv) > 1 else 'lockstep-12h'
     if what == 'lockstep-12h':
@@ -55,8 +142,11 @@ def main():
         show(*hail_trial('uuv_lwv_3kt_12h', '--bench', 'emulated', '--timing', 'realtime',
                          '--duration', secs))
     elif what == 'seed-errors':
-        show(*hail_trial('uuv_lwv_3kt_12h_hail', '--bench', 'emulated', '--timing', 'lockstep',
-                         '--imperfections', 'seed', '--duration', '3600'))
+        seeds = [int(x) for x in (sys.argv[2] if len(sys.argv) > 2 else '1,2,3,4,5').split(',')]
+        cases = (sys.argv[3] if len(sys.argv) > 3 else ','.join(SEED_TABLES)).split(',')
+        seed_errors(seeds, cases)
+    elif what == 'gpib-mechanisms':
+        gpib_mechanisms()
     else:
         raise SystemExit(f'unknown benchmark {what!r}')
 

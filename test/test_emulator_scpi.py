@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from hail_hw_bridge.emulator.bench import Bench, BenchConfig, Imperfections
@@ -135,17 +136,26 @@ def test_load_current_imperfections_and_quantisation():
     assert b.i_load == pytest.approx(1.24 * 1.045 - 0.01, abs=1e-12)
 
 
-def test_seed_imperfections_within_seed_bounds():
-    for seed in range(20):
-        imp = Imperfections.seed(Bench(BenchConfig(seed=seed, lockstep=True)).rng)
-        assert abs(imp.cmd_gain) <= 0.045 and abs(imp.v_gain) <= 0.0025
-        assert abs(imp.v_offset_v) <= 0.040 and imp.quantum_a == pytest.approx(6.0 / 2048)
-        assert abs(imp.cmd_offset_a) <= 0.0005
+def test_seed_imperfections_follow_the_seeds_results():
+    """Per-trial draws: gain about 0.94 % low (sigma 0.1 %), offset sigma 0.25 mA, within the
+    load's +/-4.5 % range; readback within +/-0.25 % +/-40 mV; the D/A's 2.93 mA steps."""
+    imps = [Imperfections.seed(Bench(BenchConfig(seed=seed, lockstep=True)).rng) for seed in range(400)]
+    gains = np.array([i.cmd_gain for i in imps])
+    offsets = np.array([i.cmd_offset_a for i in imps])
+    assert gains.mean() == pytest.approx(-0.0094, abs=0.0002)
+    assert gains.std() == pytest.approx(0.001, rel=0.15)
+    assert offsets.mean() == pytest.approx(0.0, abs=0.00005)
+    assert offsets.std() == pytest.approx(0.00025, rel=0.15)
+    assert np.all(np.abs(gains) <= 0.045) and np.all(np.abs(offsets) <= 0.001)
+    for imp in imps:
+        assert abs(imp.v_gain) <= 0.0025 and abs(imp.v_offset_v) <= 0.040
+        assert imp.quantum_a == pytest.approx(6.0 / 2048)
 
 
 def test_seed_current_error_is_on_the_test_packs_share():
-    """The supply carries 3 A of the load's current: the seed's +/-4.5 % bound applies to the
-    test pack's 31.5 mA, and the setpoint settles on 2.93 mA steps (not to 4.5 % of 3 A)."""
+    """The supply carries 3 A of the load's current: the gain error applies to the test pack's
+    31.5 mA, and the setpoint settles on 2.93 mA steps (not 1 % of 3 A, which is 30 mA)."""
+    q = 6.0 / 2048
     for seed in range(10):
         b, s = load_session(bench=Bench(BenchConfig(lockstep=True, imperfections='seed', seed=seed)))
         b.supply.voltage_v, b.supply.current_a, b.supply.output_on = 30.0, 3.0, True
@@ -153,7 +163,10 @@ def test_seed_current_error_is_on_the_test_packs_share():
         b.changed()
         i_pack = b.i_load - b.i_supply
         assert b.i_supply == pytest.approx(3.0)
-        assert abs(i_pack - 0.0315) <= 0.045 * 0.0315 + 0.0005 + 6.0 / 4096 + 1e-9, (seed, i_pack)
+        stepped = round(3.0315 / q) * q - 3.0                  # 32.23 mA: 11 steps above 3 A
+        assert stepped == pytest.approx(11 * q, abs=1e-12)
+        assert i_pack == pytest.approx(stepped * (1 + b.imp.cmd_gain) + b.imp.cmd_offset_a, abs=1e-12)
+        assert 0.0305 < i_pack < 0.0330, (seed, i_pack)
 
 
 def test_lockstep_time_logger_and_save_restore_are_reproducible():

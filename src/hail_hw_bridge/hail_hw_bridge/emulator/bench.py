@@ -20,12 +20,24 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from hail_sim.battery import X_TEMP, PackModel
 
-# seed bounds (docs/instruments.md): test-pack current error up to +/-4.5 % (the seed's "current
-# source's +/-4.5 % error range"), readback +/-0.25 % +/-40 mV
+# The seed's load error, calibrated on its own results (tables 4.4-4.7, logger ("DAQ") vs Sim over
+# 20 trials on one bench: 19 below Sim, see docs/instruments.md). The "+/-4.5 %" it quotes is the
+# load's error range (a spec bound), not what its trials show, so a draw is clipped there:
+# - gain: the 5 kn MP trials (the largest test-pack current, 162-171 mA, where offset and D/A steps
+#   matter least) read 0.88-0.99 % low, mean 0.94 %, spread 0.04 %; sigma 0.1 % also covers the one
+#   gain outlier the seed names (5 kn LWV trial 1, 2.0 %);
+# - offset: the spread of the low-current cases (3 kn LWV 0.83 % of 32 mA, 3 kn MP 0.39 % of
+#   57 mA) is 0.22-0.27 mA of current;
+# - the D/A's 2.93 mA steps: the seed's "largest portion of the error ... at very low current".
+SEED_CMD_GAIN_MEAN = -0.0094
+SEED_CMD_GAIN_SIGMA = 0.001
 SEED_CMD_GAIN_MAX = 0.045
-SEED_CMD_OFFSET_MAX_A = 0.0005
+SEED_CMD_OFFSET_SIGMA_A = 0.00025
+SEED_CMD_OFFSET_MAX_A = 0.001
 # the seed programs the load through a 12-bit +/-10 V D/A on its 6 A range: 6 A / 2048 steps
 SEED_QUANTUM_A = 6.0 / 2048
+# readback (the load's SCPI voltage measurement; the analog path has its own trims): the seed's
+# +/-0.25 % +/-40 mV specification, drawn uniformly within it
 SEED_READBACK_GAIN_MAX = 0.0025
 SEED_READBACK_OFFSET_MAX_V = 0.040
 
@@ -33,8 +45,8 @@ SEED_READBACK_OFFSET_MAX_V = 0.040
 @dataclass
 class Imperfections:
     # the test pack's current = commanded share * (1 + cmd_gain) + cmd_offset_a: an error on the
-    # pack's share, not on the whole load current (that includes the supply's 3 A, and a 4.5 %
-    # error of it would be 135 mA on a 32 mA pack current, against the seed's 0.1-3.2 % results)
+    # pack's share, not on the whole load current (that includes the supply's 3 A, and a 1 %
+    # error of it would be 30 mA on a 32 mA pack current, against the seed's 0.1-3.2 % results)
     cmd_gain: float = 0.0
     cmd_offset_a: float = 0.0
     quantum_a: float = 0.0           # the load's setpoint steps (seed: the D/A's 2.93 mA)
@@ -56,9 +68,15 @@ class Imperfections:
 
     @classmethod
     def seed(cls, rng: np.random.Generator) -> 'Imperfections':
-        """Draw within the seed's measured bounds; analog trims as appendix A implies."""
+        """One trial's bench errors, calibrated on the seed's results (see SEED_CMD_*);
+        analog trims as appendix A implies."""
         u = lambda b: float(rng.uniform(-b, b))  # noqa: E731
-        return cls(cmd_gain=u(SEED_CMD_GAIN_MAX), cmd_offset_a=u(SEED_CMD_OFFSET_MAX_A),
+
+        def normal(mean: float, sigma: float, bound: float) -> float:
+            return float(np.clip(rng.normal(mean, sigma), -bound, bound))
+
+        return cls(cmd_gain=normal(SEED_CMD_GAIN_MEAN, SEED_CMD_GAIN_SIGMA, SEED_CMD_GAIN_MAX),
+                   cmd_offset_a=normal(0.0, SEED_CMD_OFFSET_SIGMA_A, SEED_CMD_OFFSET_MAX_A),
                    quantum_a=SEED_QUANTUM_A,
                    v_gain=u(SEED_READBACK_GAIN_MAX), v_offset_v=u(SEED_READBACK_OFFSET_MAX_V),
                    i_gain=u(0.002), i_offset_a=u(0.005), readback_noise_v=0.002,
