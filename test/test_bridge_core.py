@@ -18,7 +18,9 @@ from hail_hw_bridge.core.filters import RunningMedian
 from hail_hw_bridge.core.protection import (CommandWatchdog, Plausibility, ThermalTrip,
                                             VoltageLimits, lm35_celsius)
 from hail_hw_bridge.core.scaling import PackScaling
+from hail_hw_bridge.drivers.scpi import ScpiLink
 from hail_hw_bridge.emulator.launcher import EmulatorProcess
+from hail_hw_bridge.transport import VisaTransport
 from hail_sim.config import ConfigError
 
 # ------------------------------------------------------------------ pure cores
@@ -164,6 +166,10 @@ def core(emu, request):
     emu.control('EMUL:FAULT:OTEMP 25')      # an earlier over-temperature test leaves it hot
     emu.control('EMUL:IMP:PRES SEED')
     emu.control('EMUL:MODEL n3300a')
+    # the over-voltage test latches the supply's OVP, as a real supply does: clear it as an operator would
+    sup = ScpiLink(VisaTransport(emu.resource('supply'), timeout_s=5.0))
+    sup.write('OUTP:PROT:CLE')
+    sup.transport.close()
     name = getattr(request, 'param', 'emulated')
     bench = load_bench(name)
     inst = build_instruments(bench, emu.endpoints_json, lockstep=True)

@@ -253,7 +253,7 @@ def test_lockstep_time_advances_the_emulated_pack(emu):
     emu.control(f'EMUL:TIME {t0 + 10.0!r}')
     st = emu.pack_state()
     assert st['t_s'] == pytest.approx(t0 + 10.0)
-    assert soc0 - st['soc'] == pytest.approx(3.0 * 10.0 / 3060.0, abs=2e-6)   # 6 decimals
+    assert soc0 - st['soc'] == pytest.approx(3.0 * 10.0 / 7232.36, abs=2e-6)   # CGR18650A; 6 decimals
     load.safe_state()
     load.close()
 

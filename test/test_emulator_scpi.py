@@ -177,7 +177,7 @@ def test_lockstep_time_logger_and_save_restore_are_reproducible():
     ctl.execute('EMUL:TIME 5.0')
     assert b.log_count == 2 and [x.t_s for x in b.log] == [2.0, 4.0]
     assert b.i_load != 2.0 and abs(b.i_load / 2.0 - 1) < 0.05   # seed command error
-    assert b.pack.soc == pytest.approx(0.85 - b.i_load * 5.0 / 3060.0, rel=1e-9)
+    assert b.pack.soc == pytest.approx(0.85 - b.i_load * 5.0 / 7232.36, rel=1e-9)   # CGR18650A
     blob = ctl.execute('EMUL:STATE?')
 
     def run():

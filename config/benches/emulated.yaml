@@ -7,6 +7,7 @@ name: emulated
 description: seed bench (analog-programmed 6060B, supply, LM35, logger) on hail-bench
 test_series: 5
 test_parallel: 1
+test_cell: cgr18650a      # the seed's five Panasonic CGR18650 cells (the emulator simulates this cell)
 load:
   driver: analog
   dialect: hp6060b

@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 
 class _Strict(BaseModel):
@@ -110,6 +110,20 @@ class BenchFile(_Strict):
     description: str = ''
     test_series: int = Field(5, ge=1, description='cells in series in the test pack')
     test_parallel: int = Field(1, ge=1)
+    # the seed's test pack: five Panasonic CGR18650 cells. On the emulated bench the emulator
+    # simulates this cell; a smaller one (chen2006, 0.85 Ah) cannot deliver the 5 kn missions'
+    # 0.8-1.1 Ah a string
+    test_cell: str = Field('cgr18650a', description='cell parameter set of the test pack')
+
+    @field_validator('test_cell')
+    @classmethod
+    def _known_cell(cls, v: str) -> str:
+        from hail_sim.battery import load_cell_parameters
+        try:
+            load_cell_parameters(v)
+        except Exception as exc:  # noqa: BLE001 - a missing file or an invalid set, named
+            raise ValueError(f'no usable cell parameter set {v!r} ({exc.__class__.__name__})') from exc
+        return v
     load: LoadSection
     supply: SupplySection | None = None
     temperature: TemperatureSection = TemperatureSection()

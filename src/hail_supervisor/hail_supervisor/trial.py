@@ -168,8 +168,10 @@ class TrialRunner:
         """hail-bench; returns its endpoints file."""
         ready = self.dir / 'bench.json'
         ready.unlink(missing_ok=True)  # a restart: the new emulator's ports, not the old ones
+        b = self.bench_cfg
         args = ['--ready-file', str(ready), '--imperfections', self.opts.imperfections,
-                '--seed', str(self.opts.seed), '--no-pty']
+                '--seed', str(self.opts.seed), '--no-pty', '--cell', b.test_cell,
+                '--series', str(b.test_series), '--parallel', str(b.test_parallel)]
         if self.timing == 'lockstep':
             args.append('--lockstep')
         if self.opts.latency_s:

@@ -36,7 +36,7 @@ def parse_args(argv=None):
     p.add_argument('--lockstep', action='store_true', help='time advances only by EMUL:TIME')
     p.add_argument('--seed', type=int, default=1)
     p.add_argument('--imperfections', choices=('ideal', 'seed'), default='ideal')
-    p.add_argument('--cell', default='chen2006')
+    p.add_argument('--cell', default='cgr18650a', help='test-pack cell parameter set (the seed\'s)')
     p.add_argument('--series', type=int, default=5)
     p.add_argument('--parallel', type=int, default=1)
     p.add_argument('--soc', type=float, default=0.85)

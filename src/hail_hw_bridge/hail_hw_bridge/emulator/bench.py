@@ -128,7 +128,7 @@ class LogSample:
 
 @dataclass
 class BenchConfig:
-    cell: str = 'chen2006'
+    cell: str = 'cgr18650a'           # the seed's test pack: Panasonic CGR18650 cells
     n_series: int = 5
     m_parallel: int = 1
     soc: float = 0.85
