@@ -64,6 +64,8 @@ def test_pure_asap_run_publishes_telemetry_and_matches_the_plant(rclpy_node, nod
     assert res['reason'] == 'mission duration reached' and res['periods'] == 2000
     # asap telemetry comes in bursts far above real time: a reader keeps the newest (KEEP_LAST)
     spin_until(rclpy_node, lambda: states and states[-1].stamp_ns == 20_000_000_000, 20, 'the last sample')
+    # /clock keeps 5000 ticks for slow readers: this reader may still be working through them
+    spin_until(rclpy_node, lambda: clocks and clocks[-1].stamp_ns == 20_000_000_000, 20, 'the last tick')
     ref = SimLoop(Plant(load_trial(TRIAL), 'averaged'), hail=False, duration_s=20.0)
     while ref.advance(100) is not None:
         pass

@@ -38,12 +38,14 @@ class QosSpec:
 
 # Loop messages: nothing may be lost (lockstep waits on every reply, the recorder keeps every
 # exchange). KEEP_LAST on a reliable writer drops the oldest unacknowledged sample when a reader
-# lags by more than the depth, so the depth is the slack a slow reader (the recorder on a loaded
-# machine) gets: 1000 = 1 s at 1 kHz. Bounded so a stalled peer cannot grow memory without limit;
-# not KEEP_ALL, which would block the realtime loop behind a slow reader.
-QOS_LOOP = QosSpec(reliable=True, transient_local=False, depth=1000)
-# Telemetry: reliable, with the same slack for the recorder.
-QOS_TELEMETRY = QosSpec(reliable=True, transient_local=False, depth=500)
+# lags by more than the depth, and so does a reader whose executor lags, so the depth is the slack
+# a slow reader (the recorder on a loaded machine) gets: 10 000 = 10 s at 1 kHz, 30 s of a 12 h
+# lockstep trial's 330 exchanges a second (at depth 1000 such a trial lost 4 demands while the
+# machine's two cores also ran a test suite). Bounded so a stalled peer cannot grow memory without
+# limit (about 2 MB a topic); not KEEP_ALL, which would block the realtime loop behind a slow reader.
+QOS_LOOP = QosSpec(reliable=True, transient_local=False, depth=10000)
+# Telemetry: reliable, with slack for the recorder (lockstep publishes it every period too).
+QOS_TELEMETRY = QosSpec(reliable=True, transient_local=False, depth=5000)
 # Events: late joiners (a monitor started mid-trial, a restarted recorder) get the history.
 QOS_EVENTS = QosSpec(reliable=True, transient_local=True, depth=200)
 # /diagnostics: reliable, and transient local so a late joiner (a monitor started mid-trial) gets
@@ -51,9 +53,10 @@ QOS_EVENTS = QosSpec(reliable=True, transient_local=True, depth=200)
 # the volatile readers ROS tools use. /clock as ROS tools expect it (a reliable writer also serves
 # the best-effort /clock reader of rclpy's TimeSource).
 QOS_DIAGNOSTICS = QosSpec(reliable=True, transient_local=True, depth=5)
-# /clock: depth 100, not rclpy's 10: at 50 Hz of sim time a lockstep run publishes it several
-# hundred times a wall second and the recorder lost a few at depth 10.
-QOS_CLOCK = QosSpec(reliable=True, transient_local=False, depth=100)
+# /clock: not rclpy's 10: a lockstep run publishes it every period, several hundred times a wall
+# second; the recorder lost a few at depth 10 and 301 of a 12 h trial's 86 400 at depth 100 on a
+# loaded machine.
+QOS_CLOCK = QosSpec(reliable=True, transient_local=False, depth=5000)
 
 
 @dataclass(frozen=True)

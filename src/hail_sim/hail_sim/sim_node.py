@@ -171,6 +171,7 @@ class SimNode:
         self.snapshot_due = ''
         self.snapshot_waiters: list = []
         self.snap_pending: dict | None = None
+        self.telemetry_stamp_ns: int | None = None   # the stamp telemetry was last published for
         self.final_taken = False
         if self.hail and self.timing == 'lockstep' and p['bridge_state'] != 'none':
             self.bridge_cli = node.create_client(Trigger, contract.SERVICES['bridge_state'].name)
@@ -305,6 +306,7 @@ class SimNode:
                 self._snapshot('periodic')
 
     def _publish_telemetry(self) -> None:
+        self.telemetry_stamp_ns = self.loop.stamp_ns
         sim, twin, drive = self.loop.telemetry()
         self.pub['sim_pack_state'].publish(sim)
         self.pub['drive_state'].publish(drive)
@@ -347,7 +349,8 @@ class SimNode:
             self.loop.request_stop()
         if failed or self.loop.finished in (FINISH_BRIDGE, FINISH_ERROR):
             self.exit_code = EXIT_FAILED
-        self._publish_telemetry()
+        if self.telemetry_stamp_ns != self.loop.stamp_ns:   # the last period's, once
+            self._publish_telemetry()
         if self.store and self.coupled is False:
             self._snapshot('final')
         elif self.store and not self.final_taken:
