@@ -49,3 +49,11 @@ def spin_until(node, predicate: Callable[[], object], timeout: float, what: str 
         executor.shutdown()
 
 
+
+
+def spin_for(node, seconds: float) -> None:
+    """Spins an rclpy node for `seconds`, delivering its callbacks."""
+    try:
+        spin_until(node, lambda: False, seconds)
+    except WaitTimeout:
+        pass

@@ -31,6 +31,7 @@ def sample_records():
         'diagnostics': r.DiagnosticsReport(STAMP, (r.StatusEntry(r.Level.WARN, 'hail_sim: timing',
                                                                   '3 overruns'),)),
         'clock': r.ClockTick(STAMP),
+        'recorder_progress': r.ClockTick(STAMP),
     }
 
 

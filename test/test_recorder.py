@@ -5,7 +5,7 @@ import signal
 
 import pytest
 import yaml
-from harness import python_module, spin_until, wait_until
+from harness import python_module, spin_for, spin_until, wait_until
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import serialize_message
@@ -125,3 +125,45 @@ def test_killed_recorder_leaves_a_readable_bag_up_to_the_last_segment(rclpy_node
     assert [g.stamp_ns for g in got] == [i * 1_000_000 for i in range(len(got))]
     assert [g.current_a for g in got] == pytest.approx([1.0 + i for i in range(len(got))])
     assert len(got) <= sent
+
+
+def test_lockstep_sim_waits_for_a_starved_recorder(rclpy_node, node_process, tmp_path):
+    """A stopped (starved) recorder holds a lockstep HAIL run back at most recorder_lead_periods
+    ahead of what it has written; resumed, the run completes and the bag holds every exchange.
+    One that stays silent ends the run, named, instead of losing the bag's data."""
+    from test_sim_node import BridgePeer, result_of, sim_node
+    rec = _start_recorder(node_process, tmp_path, 30.0)
+    bridge = BridgePeer(rclpy_node)
+    lead = 50
+    sim = sim_node(node_process, 'mode:=hail', 'duration_s:=10.0', f'recorder_lead_periods:={lead}',
+                   'recorder_timeout_s:=30.0', 'min_state_subscribers:=1', 'min_demand_subscribers:=2')
+    spin_until(rclpy_node, lambda: len(bridge.demands) >= 200, 60, 'the loop to run')
+    rec.send_signal(signal.SIGSTOP)
+    try:
+        spin_for(rclpy_node, 0.5)       # what was in flight
+        held = len(bridge.demands)
+        spin_for(rclpy_node, 2.0)
+        # at most one lead beyond what the recorder had written when it stopped
+        assert len(bridge.demands) - held <= lead
+        assert sim.poll() is None
+    finally:
+        rec.send_signal(signal.SIGCONT)
+    spin_until(rclpy_node, lambda: sim.poll() is not None, 120, 'the run to finish')
+    res = result_of(sim, 5)
+    assert res['exit_code'] == 0 and res['periods'] == 1000 and res['recorder_waits'] > 0
+    assert rec.stop() == 0
+    demands = [m for t, _, _, m in read_bag(tmp_path / 'bag') if t == DEMAND.name]
+    assert len(demands) == 1000
+    # a recorder that stays away: the run ends with the reason, not with a bag full of holes
+    (tmp_path / 'b').mkdir()
+    rec2 = _start_recorder(node_process, tmp_path / 'b', 30.0)
+    sim2 = sim_node(node_process, 'mode:=hail', f'recorder_lead_periods:={lead}', 'recorder_timeout_s:=2.0',
+                    'min_state_subscribers:=1', 'min_demand_subscribers:=2', name='sim_recorder_lost')
+    spin_until(rclpy_node, lambda: len(bridge.demands) >= 1200, 60, 'the second run to start')
+    rec2.send_signal(signal.SIGSTOP)
+    try:
+        spin_until(rclpy_node, lambda: sim2.poll() is not None, 30, 'the run to give up')
+    finally:
+        rec2.send_signal(signal.SIGCONT)
+    res = result_of(sim2, 5)
+    assert res['exit_code'] == 3 and res['reason'].startswith('recorder lost'), res['reason']

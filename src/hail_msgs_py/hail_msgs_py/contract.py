@@ -57,6 +57,8 @@ QOS_DIAGNOSTICS = QosSpec(reliable=True, transient_local=True, depth=5)
 # second; the recorder lost a few at depth 10 and 301 of a 12 h trial's 86 400 at depth 100 on a
 # loaded machine.
 QOS_CLOCK = QosSpec(reliable=True, transient_local=False, depth=5000)
+# the recorder's progress: only the newest matters
+QOS_PROGRESS = QosSpec(reliable=True, transient_local=False, depth=1)
 
 
 @dataclass(frozen=True)
@@ -144,6 +146,13 @@ TOPICS: dict[str, TopicSpec] = {t.key: t for t in (
         r.DiagnosticsReport, QOS_DIAGNOSTICS, 'diagnostics', 'every node',
         'Node health: instrument identity and state, limits, timing, link health.',
         (('status[].name', '<node>: <part>'),)),
+    TopicSpec(
+        'recorder_progress', '/hail/recorder/progress', 'rosgraph_msgs/msg/Clock',
+        r.ClockTick, QOS_PROGRESS, 'telemetry', RECORDER_NODE,
+        'Stamp of the newest /hail/sim/pack_state the recorder has written: a lockstep sim runs at '
+        'most recorder_lead_periods ahead of it, so a starved recorder slows the trial instead of '
+        'losing messages. Not recorded.',
+        (('clock', 'sim time of the newest recorded pack state'),)),
     TopicSpec(
         'clock', '/clock', 'rosgraph_msgs/msg/Clock',
         r.ClockTick, QOS_CLOCK, 'io', SIM_NODE,

@@ -61,6 +61,10 @@ PARAMETERS = {
     'min_demand_subscribers': 'hail: start only when the demand topic has this many readers (default 1: '
                               'the bridge; 2 with a recorder)',
     'start_timeout_s': 'wall seconds to wait for those readers before giving up (default 60)',
+    'recorder_lead_periods': 'lockstep HAIL: run at most this many periods ahead of the recorder\'s '
+                             '/hail/recorder/progress, 0 = do not wait for it (default 0; hail trial: 2000)',
+    'recorder_timeout_s': 'lockstep HAIL: wall seconds the sim waits for the recorder before the run '
+                          'fails (default 10)',
     'bridge_state': 'lockstep HAIL: snapshots hold the bridge state (/hail/bridge/state): auto (when '
                     'the bridge offers it) | required | none (default auto)',
 }
@@ -111,6 +115,8 @@ class SimNode:
                 ('min_demand_subscribers', 1),
                 ('start_timeout_s', 60.0),
                 ('bridge_state', 'auto'),
+                ('recorder_lead_periods', 0),
+                ('recorder_timeout_s', 10.0),
             )
         }
         self.p = p
@@ -179,6 +185,14 @@ class SimNode:
         elif self.resume_bridge is not None:
             raise ValueError(f'{self.resumed_from} holds a bridge state: it resumes only in lockstep '
                              f'HAIL with bridge_state auto or required')
+        # pacing: a lockstep run waits for a starved recorder instead of outrunning it (a reliable
+        # KEEP_LAST reader that lags by more than the depth loses messages)
+        self.recorded_ns = -1
+        self.deferred: r.PackCurrentDemand | None = None
+        self.deferred_since = 0.0
+        self.recorder_waits = 0   # demands held back until the recorder caught up
+        if self.hail and self.timing == 'lockstep' and p['recorder_lead_periods'] > 0:
+            create_record_subscription(node, 'recorder_progress', self._on_recorder_progress)
         node.create_service(SetBool, contract.SERVICES['pause'].name, self._srv_pause)
         node.create_service(Trigger, contract.SERVICES['stop'].name, self._srv_stop)
         node.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, self._publish_diagnostics)
@@ -378,6 +392,7 @@ class SimNode:
             'charge_c': e['charge_c'],
             'duplicates': int(self.loop.LI[1]),
             'missed_exchanges': self.missed_exchanges,
+            'recorder_waits': self.recorder_waits,
             'last_snapshot': self.last_snapshot,
             'resumed_from': self.resumed_from,
             # per topic, this process only (a restarted sim counts from its restart)
@@ -432,7 +447,26 @@ class SimNode:
     def _continue(self, demand) -> None:
         if demand is None:
             self._finish()
+        elif self._recorder_behind(demand.stamp_ns):
+            self.deferred, self.deferred_since = demand, time.monotonic()
+            self.recorder_waits += 1
         else:
+            self.pub['pack_current_demand'].publish(demand)
+
+    def _recorder_behind(self, stamp_ns: int) -> bool:
+        lead = self.p['recorder_lead_periods']
+        return lead > 0 and stamp_ns - self.recorded_ns > lead * self.loop.period_ns
+
+    def _on_recorder_progress(self, tick: r.ClockTick) -> None:
+        self.recorded_ns = max(self.recorded_ns, tick.stamp_ns)
+        self._send_deferred()
+
+    def _send_deferred(self, force: bool = False) -> None:
+        if self.deferred is None or self.done.is_set():
+            return
+        if force or not self._recorder_behind(self.deferred.stamp_ns):
+            demand, self.deferred = self.deferred, None
+            self.last_progress = time.monotonic()   # the reply timeout runs from the send
             self.pub['pack_current_demand'].publish(demand)
 
     def _coupled_snapshot(self, reason: str, demand) -> None:
@@ -495,6 +529,12 @@ class SimNode:
             return
         if self.paused:
             self._paused_tick(keepalive=self.hail)
+            return
+        if self.deferred is not None:
+            waited = time.monotonic() - self.deferred_since
+            if waited > self.p['recorder_timeout_s']:
+                self._finish(f'recorder lost: the bag holds nothing after {self.recorded_ns / 1e9:.3f} s '
+                             f'sim time and the run waited {waited:.1f} s for it', failed=True)
             return
         if time.monotonic() - self.last_progress > self.p['reply_timeout_s']:
             self._finish(
@@ -635,6 +675,8 @@ class SimNode:
             resp.success, resp.message = False, f'the run has finished ({self.loop.finish_text})'
             return resp
         was = self.paused
+        if req.data:
+            self._send_deferred(force=True)   # paused as after any sent demand: its reply is held
         self.paused = bool(req.data)
         self.last_paused_tick = 0.0
         if was and not self.paused:
@@ -675,6 +717,7 @@ class SimNode:
             ('paused', str(self.paused)),
             ('missed_exchanges', str(self.missed_exchanges)),
             ('duplicates', str(int(loop.LI[1]))),
+            ('recorder_waits', str(self.recorder_waits)),
         ]
         if self.wall_start:
             values.append(('wall_s', f'{time.monotonic() - self.wall_start:.3f}'))

@@ -3,12 +3,13 @@
     ros2 run hail_supervisor recorder --ros-args -p bag_path:=out/trial_bag
     python -m hail_supervisor.recorder_node --ros-args -p bag_path:=out/bag -p segment_s:=5.0
 
-Subscribes with the contract's QoS (raw CDR, no decode on the hot path) to every contract topic
+Subscribes with the contract's QoS (raw CDR; only the pack state's stamp is decoded) to every contract topic
 (or the keys in `topics`), stamps each message with the node clock (sim time under
 use_sim_time), and writes segments that close every `segment_s` seconds (see bag.py): a kill
-loses at most the open segment. Counts per topic go to /diagnostics once a second. The
-/hail/recorder/close service (the last step of the supervisor's shutdown sequence) closes the bag
-and ends the process, as SIGINT/SIGTERM do.
+loses at most the open segment. Counts per topic go to /diagnostics once a second, and the
+newest recorded pack-state stamp to /hail/recorder/progress every 20 ms (a lockstep sim waits for
+it rather than outrun a starved recorder). The /hail/recorder/close service (the last step of
+the supervisor's shutdown sequence) closes the bag and ends the process, as SIGINT/SIGTERM do.
 """
 
 from __future__ import annotations
@@ -21,14 +22,17 @@ import yaml
 
 from hail_msgs_py import contract, convert
 from hail_msgs_py import records as r
+from hail_hw_bridge.cdr import decode_battery_loop
 from hail_msgs_py.ros import RecordPublisher, init, parse_node_args, qos_profile, shutdown_exceptions
 
 from .bag import SegmentedBagWriter
 
+PROGRESS_PERIOD_S = 0.02
+
 PARAMETERS = {
     'bag_path': 'output bag directory, must not exist (required)',
     'segment_s': 'seconds between segment closes = the crash-loss bound (default 10.0)',
-    'topics': 'contract topic keys to record (default: all of them)',
+    'topics': "contract topic keys to record (default: all but the recorder's own)",
     'custom_data_file': 'YAML mapping stored in the bag metadata (trial config, model parameters)',
 }
 
@@ -59,7 +63,8 @@ def main(argv=None) -> int:
     node = Node(contract.RECORDER_NODE)
     bag_path = node.declare_parameter('bag_path', '').value
     segment_s = node.declare_parameter('segment_s', 10.0).value
-    keys = list(node.declare_parameter('topics', list(contract.TOPICS)).value)
+    own = [k for k, t in contract.TOPICS.items() if t.publisher == contract.RECORDER_NODE]
+    keys = list(node.declare_parameter('topics', [k for k in contract.TOPICS if k not in own]).value)
     custom_file = node.declare_parameter('custom_data_file', '').value
     log = node.get_logger()
     writer = None
@@ -82,13 +87,18 @@ def main(argv=None) -> int:
     clock = node.get_clock()
     received = {k: 0 for k in keys}
     closed_reported = [0]
+    # the newest pack-state stamp written, for the lockstep sim's pacing (/hail/recorder/progress)
+    newest_state_ns, published_ns = [-1], [-1]
 
     def make_cb(key):
         spec = contract.TOPICS[key]
+        is_state = key == 'sim_pack_state'
 
         def cb(raw: bytes):
             writer.write(spec.name, clock.now().nanoseconds, raw)
             received[key] += 1
+            if is_state:
+                newest_state_ns[0] = max(newest_state_ns[0], decode_battery_loop(raw)[0])
             if writer.segments_closed != closed_reported[0]:
                 closed_reported[0] = writer.segments_closed
                 log.info(f'segment {closed_reported[0]} closed: {sum(received.values())} messages so far')
@@ -104,6 +114,14 @@ def main(argv=None) -> int:
         subs.append(node.create_subscription(convert.message_class(spec), spec.name, make_cb(k), qos,
                                              raw=True))
     diag = RecordPublisher(node, 'diagnostics')
+    progress = RecordPublisher(node, 'recorder_progress')
+
+    def publish_progress():
+        if newest_state_ns[0] != published_ns[0]:
+            published_ns[0] = newest_state_ns[0]
+            progress.publish(r.ClockTick(newest_state_ns[0]))
+
+    node.create_timer(PROGRESS_PERIOD_S, publish_progress)
 
     def publish_diagnostics():
         entry = r.StatusEntry(r.Level.OK, f'{contract.RECORDER_NODE}: bag', f'recording to {bag_path}',

@@ -63,6 +63,9 @@ class RunState:
     restart_requested: bool = False
 
 
+RECORDER_LEAD_PERIODS = 2000
+
+
 class TrialError(RuntimeError):
     pass
 
@@ -134,6 +137,10 @@ class TrialRunner:
              # start only once the recorder, the supervisor and this runner hear the sim, and the
              # bridge and the recorder hear its demands: the bag holds the first period too
              'min_state_subscribers': 3, 'min_demand_subscribers': 2}
+        if self.timing == 'lockstep':
+            # a starved recorder slows the trial instead of losing messages: 2000 periods of
+            # slack, well inside the loop topics' depth of 10 000
+            p['recorder_lead_periods'] = RECORDER_LEAD_PERIODS
         if self.opts.fidelity:
             p['fidelity'] = self.opts.fidelity
         if self.opts.duration_s:
