@@ -206,6 +206,10 @@ def payload_power(t, pl_t0, pl_t1, pl_rep, pl_p):
     return p
 
 
+# the speed loop's and the hull's period (the I/O period where that is shorter)
+CONTROL_PERIOD_S = 0.01
+
+
 @njit(cache=True, nogil=True, inline='always')
 def hysteresis_inverter(ia, ib, ic, ra, rb, rc, band, sa, sb, sc, rig, vf, vdc):
     """One step of the two-level inverter under hysteresis current control (both vehicles):
@@ -435,44 +439,56 @@ def advance_periods(
         bx[:] = X
         bxi[:] = XI
         t0 = XI[XI_K] * h
-        vcmd = speed_command(t0, sp_t, sp_v, P[P_STEPINTERP] > 0.0)
         ppay = payload_power(t0, pl_t0, pl_t1, pl_rep, pl_p)
-        # speed PI at the I/O rate, integrator clamped (anti-windup), torque and current limits
-        err = vcmd - X[X_V]
+        # the speed loop and the hull run every CONTROL_PERIOD_S (or every period if shorter): at
+        # a long I/O period (a 12 h lockstep trial's 0.5 s) a PI evaluated once a period against
+        # the algebraic hull turned into a period-2 limit cycle (MP 5 kn: 2.17 / 2.97 m/s)
+        n_ctl = min(n_sub, max(1, int(round(tio / CONTROL_PERIOD_S))))
+        base = n_sub // n_ctl
+        ebus = 0.0
+        e_water = 0.0
         tmax = P[P_TMAX]
-        integ = X[X_INT] + P[P_KI] * err * tio
-        integ = min(max(integ, -tmax), tmax)
-        teref = min(max(P[P_KP] * err + integ, -tmax), tmax)
-        iqref = teref / P[P_KT]
         imax = P[P_IMAX]
-        iqref = min(max(iqref, -imax), imax)
-        idref = 0.0
-        if P[P_FW] > 0.0:
-            idref = field_weakening_id(P, P[P_PP] * X[X_WM], iqref)
-            if iqref * iqref + idref * idref > imax * imax:
-                iqref = math.copysign(math.sqrt(imax * imax - idref * idref), iqref)
-        X[X_IDREF] = idref
-        X[X_INT] = integ
-        X[X_TEREF] = teref
-        X[X_IQREF] = iqref
-        if mode == MODE_SWITCHING:
-            ebus, te = _steps_switching(P, X, XI, tw, tt, iqref, idref, n_sub)
-        else:
-            ebus, te = _steps_averaged(P, X, XI, tw, tt, iqref, idref, n_sub)
-        XI[XI_K] += n_sub
+        for c in range(n_ctl):
+            ns = base + (1 if c < n_sub - base * n_ctl else 0)
+            dt = ns * h
+            vcmd = speed_command(XI[XI_K] * h, sp_t, sp_v, P[P_STEPINTERP] > 0.0)
+            # speed PI, integrator clamped (anti-windup), torque and current limits
+            err = vcmd - X[X_V]
+            integ = X[X_INT] + P[P_KI] * err * dt
+            integ = min(max(integ, -tmax), tmax)
+            teref = min(max(P[P_KP] * err + integ, -tmax), tmax)
+            iqref = teref / P[P_KT]
+            iqref = min(max(iqref, -imax), imax)
+            idref = 0.0
+            if P[P_FW] > 0.0:
+                idref = field_weakening_id(P, P[P_PP] * X[X_WM], iqref)
+                if iqref * iqref + idref * idref > imax * imax:
+                    iqref = math.copysign(math.sqrt(imax * imax - idref * idref), iqref)
+            X[X_IDREF] = idref
+            X[X_INT] = integ
+            X[X_TEREF] = teref
+            X[X_IQREF] = iqref
+            if mode == MODE_SWITCHING:
+                eb, te = _steps_switching(P, X, XI, tw, tt, iqref, idref, ns)
+            else:
+                eb, te = _steps_averaged(P, X, XI, tw, tt, iqref, idref, ns)
+            ebus += eb
+            XI[XI_K] += ns
+            # hull: eq. 4.8 (algebraic) or mass dynamics, from the propeller's power into the water
+            wm = X[X_WM]
+            tl, _sl, _sg = _prop_torque(wm, P[P_GEAR], tw, tt, XI[XI_SEG])
+            p_water = P[P_ETA] * tl * wm
+            v = X[X_V]
+            if P[P_MASSDYN] > 0.0:
+                thrust = p_water / max(abs(v), 0.05)
+                vr = v - P[P_VA]
+                v = (P[P_MASS] * v + dt * thrust) / (P[P_MASS] + dt * P[P_HRCDA] * abs(vr))
+            else:
+                v = P[P_VA] + (max(p_water, 0.0) / P[P_HRCDA]) ** (1.0 / 3.0)
+            X[X_V] = v
+            e_water += p_water * dt
         pbus = ebus / tio
-        # hull: eq. 4.8 (algebraic) or mass dynamics, from the propeller's power into the water
-        wm = X[X_WM]
-        tl, _sl, _sg = _prop_torque(wm, P[P_GEAR], tw, tt, XI[XI_SEG])
-        p_water = P[P_ETA] * tl * wm
-        v = X[X_V]
-        if P[P_MASSDYN] > 0.0:
-            thrust = p_water / max(abs(v), 0.05)
-            vr = v - P[P_VA]
-            v = (P[P_MASS] * v + tio * thrust) / (P[P_MASS] + tio * P[P_HRCDA] * abs(vr))
-        else:
-            v = P[P_VA] + (max(p_water, 0.0) / P[P_HRCDA]) ** (1.0 / 3.0)
-        X[X_V] = v
         # boost stages: regulated intermediate and bus voltages, device drop on each inductor current
         il2 = pbus / (vmid - vbd) if pbus >= 0.0 else pbus / (vmid + vbd)
         p_mid = vmid * il2
@@ -506,7 +522,7 @@ def advance_periods(
         X[X_Q_BAT] += ib * tio
         X[X_E_AUX] += p_aux * tio
         X[X_E_BOOST] += vbd * (abs(il1) + abs(il2)) * tio
-        X[X_E_WATER] += p_water * tio
+        X[X_E_WATER] += e_water
         X[X_E_BATLOSS] += (voc - vmodel) * ib * tio
         XI[XI_PERIOD] += 1
         # checks
