@@ -266,3 +266,25 @@ def test_field_weakening_at_the_voltage_limit():
     assert math.hypot(2.98 * iq + wr * 0.156, wr * 11.4e-3 * iq) > vlim  # Id* = 0 would not fit
     assert res['switching'][0] == pytest.approx(iq, rel=0.04)
     assert res['switching'][1] == pytest.approx(idd, rel=0.05)
+
+
+@pytest.mark.parametrize('name', ['uuv_mp_5kt', 'uuv_lwv_3kt_12h'])
+def test_long_io_period_keeps_the_speed_loop_stable(name):
+    """A 12 h lockstep trial runs at a 0.5 s I/O period; the speed loop and the hull still run
+    every 10 ms inside it. Evaluated once a period, the PI against the algebraic hull made the
+    MP at 5 kn alternate between 2.17 and 2.97 m/s and draw 4.4 % more energy."""
+    import yaml
+
+    from hail_sim.battery import builtin_config_dir
+    from hail_sim.config import trial_from_dict
+    tr = yaml.safe_load((builtin_config_dir('trials') / f'{name}.yaml').read_text())
+    tr['sim'].update(averaged_io_period='500 ms')
+    long = Plant(trial_from_dict(tr, base_dir=builtin_config_dir('trials')), 'averaged')
+    short = Plant(load_trial(name), 'averaged')
+    assert long.io_period == pytest.approx(0.5) and short.io_period == pytest.approx(0.01)
+    out = long.advance_io_period(1200)                   # 600 s
+    short.advance_io_period(60000)
+    speed = out['speed'][600:]
+    assert speed.max() - speed.min() < 1e-3 * speed.mean()
+    assert speed.mean() == pytest.approx(out['speed_cmd'][-1], rel=0.01)
+    assert long.energies()['battery_j'] == pytest.approx(short.energies()['battery_j'], rel=1e-3)
