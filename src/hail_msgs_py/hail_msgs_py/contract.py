@@ -57,8 +57,8 @@ QOS_DIAGNOSTICS = QosSpec(reliable=True, transient_local=True, depth=5)
 # second; the recorder lost a few at depth 10 and 301 of a 12 h trial's 86 400 at depth 100 on a
 # loaded machine.
 QOS_CLOCK = QosSpec(reliable=True, transient_local=False, depth=5000)
-# the recorder's progress: only the newest matters
-QOS_PROGRESS = QosSpec(reliable=True, transient_local=False, depth=1)
+# the recorder's progress: only the newest matters, and a restarted sim needs it at once
+QOS_PROGRESS = QosSpec(reliable=True, transient_local=True, depth=1)
 
 
 @dataclass(frozen=True)

@@ -189,6 +189,7 @@ class SimNode:
         # KEEP_LAST reader that lags by more than the depth loses messages)
         self.recorded_ns = -1
         self.deferred: r.PackCurrentDemand | None = None
+        self.sync_pending: tuple | None = None   # a snapshot waiting for the bag to reach it
         self.deferred_since = 0.0
         self.recorder_waits = 0   # demands held back until the recorder caught up
         if self.hail and self.timing == 'lockstep' and p['recorder_lead_periods'] > 0:
@@ -440,6 +441,12 @@ class SimNode:
             if demand is None and self.loop.finished not in (FINISH_BRIDGE, FINISH_ERROR):
                 reason = 'final'
             if reason:
+                if self._bag_behind():
+                    # a snapshot is a point the bag has reached: a sim killed later resumes from
+                    # it, and what its writers still held for a starved recorder is sent again
+                    self.sync_pending, self.deferred_since = (reason, demand), time.monotonic()
+                    self.recorder_waits += 1
+                    return
                 self._coupled_snapshot(reason, demand)
                 return
         self._continue(demand)
@@ -457,8 +464,17 @@ class SimNode:
         lead = self.p['recorder_lead_periods']
         return lead > 0 and stamp_ns - self.recorded_ns > lead * self.loop.period_ns
 
+    def _bag_behind(self) -> bool:
+        """The recorder has not yet written the last published pack state (pacing on)."""
+        return (self.p['recorder_lead_periods'] > 0 and self.telemetry_stamp_ns is not None
+                and self.recorded_ns < self.telemetry_stamp_ns)
+
     def _on_recorder_progress(self, tick: r.ClockTick) -> None:
         self.recorded_ns = max(self.recorded_ns, tick.stamp_ns)
+        if self.sync_pending is not None and not self._bag_behind() and not self.done.is_set():
+            (reason, demand), self.sync_pending = self.sync_pending, None
+            self._coupled_snapshot(reason, demand)
+            return
         self._send_deferred()
 
     def _send_deferred(self, force: bool = False) -> None:
@@ -530,7 +546,7 @@ class SimNode:
         if self.paused:
             self._paused_tick(keepalive=self.hail)
             return
-        if self.deferred is not None:
+        if self.deferred is not None or self.sync_pending is not None:
             waited = time.monotonic() - self.deferred_since
             if waited > self.p['recorder_timeout_s']:
                 self._finish(f'recorder lost: the bag holds nothing after {self.recorded_ns / 1e9:.3f} s '
@@ -675,8 +691,11 @@ class SimNode:
             resp.success, resp.message = False, f'the run has finished ({self.loop.finish_text})'
             return resp
         was = self.paused
-        if req.data:
-            self._send_deferred(force=True)   # paused as after any sent demand: its reply is held
+        if req.data:   # paused as after any sent demand: its reply is held
+            if self.sync_pending is not None:
+                (reason, demand), self.sync_pending = self.sync_pending, None
+                self._coupled_snapshot(reason, demand)
+            self._send_deferred(force=True)
         self.paused = bool(req.data)
         self.last_paused_tick = 0.0
         if was and not self.paused:
