@@ -441,7 +441,7 @@ class SimNode:
             if demand is None and self.loop.finished not in (FINISH_BRIDGE, FINISH_ERROR):
                 reason = 'final'
             if reason:
-                if self._bag_behind():
+                if self._recorder_behind(self.telemetry_stamp_ns, lead_periods=0):
                     # a snapshot is a point the bag has reached: a sim killed later resumes from
                     # it, and what its writers still held for a starved recorder is sent again
                     self.sync_pending, self.deferred_since = (reason, demand), time.monotonic()
@@ -460,22 +460,27 @@ class SimNode:
         else:
             self.pub['pack_current_demand'].publish(demand)
 
-    def _recorder_behind(self, stamp_ns: int) -> bool:
-        lead = self.p['recorder_lead_periods']
-        return lead > 0 and stamp_ns - self.recorded_ns > lead * self.loop.period_ns
-
-    def _bag_behind(self) -> bool:
-        """The recorder has not yet written the last published pack state (pacing on)."""
-        return (self.p['recorder_lead_periods'] > 0 and self.telemetry_stamp_ns is not None
-                and self.recorded_ns < self.telemetry_stamp_ns)
+    def _recorder_behind(self, stamp_ns: int | None, lead_periods: int | None = None) -> bool:
+        """Pacing on, and the recorder's newest pack state is more than `lead_periods` (default:
+        the parameter) before `stamp_ns`; 0: it has not written `stamp_ns` yet."""
+        if self.p['recorder_lead_periods'] <= 0 or stamp_ns is None:
+            return False
+        lead = self.p['recorder_lead_periods'] if lead_periods is None else lead_periods
+        return stamp_ns - self.recorded_ns > lead * self.loop.period_ns
 
     def _on_recorder_progress(self, tick: r.ClockTick) -> None:
         self.recorded_ns = max(self.recorded_ns, tick.stamp_ns)
-        if self.sync_pending is not None and not self._bag_behind() and not self.done.is_set():
-            (reason, demand), self.sync_pending = self.sync_pending, None
-            self._coupled_snapshot(reason, demand)
+        if self.sync_pending is not None:
+            if not self._recorder_behind(self.telemetry_stamp_ns, lead_periods=0):
+                self._take_synced_snapshot()
             return
         self._send_deferred()
+
+    def _take_synced_snapshot(self) -> None:
+        if self.sync_pending is None or self.done.is_set():
+            return
+        (reason, demand), self.sync_pending = self.sync_pending, None
+        self._coupled_snapshot(reason, demand)
 
     def _send_deferred(self, force: bool = False) -> None:
         if self.deferred is None or self.done.is_set():
@@ -692,9 +697,7 @@ class SimNode:
             return resp
         was = self.paused
         if req.data:   # paused as after any sent demand: its reply is held
-            if self.sync_pending is not None:
-                (reason, demand), self.sync_pending = self.sync_pending, None
-                self._coupled_snapshot(reason, demand)
+            self._take_synced_snapshot()
             self._send_deferred(force=True)
         self.paused = bool(req.data)
         self.last_paused_tick = 0.0
@@ -714,8 +717,9 @@ class SimNode:
         return resp
 
     def _publish_diagnostics(self) -> None:
-        if self.hail and self.started and not self.done.is_set() and self._bridges() > 1:
-            self._finish(f"{self._bridges()} bridges answer on {contract.TOPICS['pack_feedback'].name}: "
+        bridges = self._bridges() if self.hail and self.started and not self.done.is_set() else 0
+        if bridges > 1:
+            self._finish(f"{bridges} bridges answer on {contract.TOPICS['pack_feedback'].name}: "
                          f'each would drive its own load with every demand', failed=True)
         self.pub['diagnostics'].publish(r.DiagnosticsReport(self.loop.stamp_ns, (self._loop_status(),)))
 

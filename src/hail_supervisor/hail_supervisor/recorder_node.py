@@ -3,8 +3,8 @@
     ros2 run hail_supervisor recorder --ros-args -p bag_path:=out/trial_bag
     python -m hail_supervisor.recorder_node --ros-args -p bag_path:=out/bag -p segment_s:=5.0
 
-Subscribes with the contract's QoS (raw CDR; only the pack state's stamp is decoded) to every contract topic
-(or the keys in `topics`), stamps each message with the node clock (sim time under
+Subscribes with the contract's QoS (raw CDR; only the pack state's stamp is decoded) to every
+contract topic (or the keys in `topics`), stamps each message with the node clock (sim time under
 use_sim_time), and writes segments that close every `segment_s` seconds (see bag.py): a kill
 loses at most the open segment. Counts per topic go to /diagnostics once a second, and the
 newest recorded pack-state stamp to /hail/recorder/progress every 20 ms (a lockstep sim waits for
@@ -20,9 +20,9 @@ from importlib.metadata import PackageNotFoundError, version
 
 import yaml
 
+from hail_hw_bridge.cdr import decode_battery_loop
 from hail_msgs_py import contract, convert
 from hail_msgs_py import records as r
-from hail_hw_bridge.cdr import decode_battery_loop
 from hail_msgs_py.ros import RecordPublisher, init, parse_node_args, qos_profile, shutdown_exceptions
 
 from .bag import SegmentedBagWriter
