@@ -72,7 +72,7 @@ def sim_standin(duration_s: float, period_s: float, out_path: str, priority: int
     gc.freeze()
     realtime = {}
     if priority > 0:
-        from hail_sim.realtime import request_realtime
+        from hail_msgs_py.realtime import request_realtime
         realtime = request_realtime(priority, lock_memory=False, freeze_gc=False)
     t0 = pc()
     skipped = 0

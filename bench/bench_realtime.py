@@ -1,4 +1,4 @@
-"""1 kHz wake-up lateness of hail_sim.realtime.DeadlineLoop, default vs real-time scheduling.
+"""1 kHz wake-up lateness of hail_msgs_py.realtime.DeadlineLoop, default vs real-time scheduling.
 
     python bench/bench_realtime.py [seconds]   # default 60 s per configuration
 
@@ -11,7 +11,7 @@ import sys
 
 CHILD = r'''
 import json, sys
-from hail_sim.realtime import DeadlineLoop, request_realtime
+from hail_msgs_py.realtime import DeadlineLoop, request_realtime
 seconds, rt = float(sys.argv[1]), sys.argv[2] == 'rt'
 got = request_realtime(cpu=1) if rt else {'scheduler': 'default'}
 loop = DeadlineLoop(1_000_000)

@@ -8,8 +8,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict
 
 from hail_sim import config as C
-from hail_sim.battery import builtin_config_dir
-from hail_sim.units import to_si
+from hail_msgs_py.configio import builtin_config_dir
+from hail_msgs_py.units import to_si
 
 
 def _yaml(kind, name):

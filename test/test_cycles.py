@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hail_sim.battery import builtin_config_dir
+from hail_msgs_py.configio import builtin_config_dir
 from hail_sim.cycles import ftp75, load_cycle, read_cycle_csv
 
 

@@ -9,7 +9,7 @@ import yaml
 
 from hail_sim import cli
 from hail_sim import config as C
-from hail_sim.battery import builtin_config_dir
+from hail_msgs_py.configio import builtin_config_dir
 
 
 def _yaml(kind, name):

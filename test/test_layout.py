@@ -92,7 +92,7 @@ def test_pip_install_gives_ros2_run_layout(pip_prefix, ros_env):
 def test_config_ships_as_package_data(pip_prefix, ros_env):
     env = dict(ros_env, VIRTUAL_ENV=str(pip_prefix))
     code = ('from importlib import resources; import hail_sim, hail_msgs_py; '
-            'root = resources.files("hail_sim") / "config"; '
+            'root = resources.files("hail_msgs_py") / "config"; '
             'print(sorted(p.name for p in root.iterdir())); '
             'print(sum(1 for d in root.iterdir() if d.is_dir()'
             ' for f in d.iterdir() if f.name.endswith(".yaml"))); '

@@ -8,7 +8,6 @@ import os
 import signal
 import sys
 import time
-from importlib import resources
 from pathlib import Path
 
 import pytest
@@ -16,7 +15,8 @@ import yaml
 from harness import python_module, spin_until, wait_until
 from test_sim_node import result_of
 
-from hail_sim.snapshot import SnapshotStore, load_snapshot, read_json_member
+from hail_msgs_py.configio import builtin_config_dir
+from hail_msgs_py.snapshot import SnapshotStore, load_snapshot, read_json_member
 
 TRIAL = 'uuv_lwv_3kt_hail_demo'
 KEYS = ('battery_j', 'hail_j', 'twin_j', 'charge_c', 'soc', 'periods', 'sim_time_s')
@@ -172,7 +172,7 @@ def test_a_snapshot_taken_while_paused_resumes_with_the_held_reply(node_process,
 
 
 def _trial_yaml(tmp_path: Path) -> Path:
-    trial = yaml.safe_load((resources.files('hail_sim') / 'config' / 'trials' / f'{TRIAL}.yaml').read_text())
+    trial = yaml.safe_load((builtin_config_dir('trials') / f'{TRIAL}.yaml').read_text())
     trial['limits'] = {'stale_after': '0.5 s', 'lost_after': '1.5 s'}
     path = tmp_path / 'trial.yaml'
     path.write_text(yaml.safe_dump(trial))

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from hail_sim.realtime import DeadlineLoop, LatenessHistogram, OverrunPolicy, Tick
+from hail_msgs_py.realtime import DeadlineLoop, LatenessHistogram, OverrunPolicy, Tick
 
 MS = 1_000_000
 
@@ -77,7 +77,8 @@ def test_policy_continue_hold_trip_and_grace():
 
 
 def test_request_realtime_reports_what_it_got():
-    code = ('import json; from hail_sim.realtime import request_realtime, release_realtime, DeadlineLoop; '
+    code = ('import json; '
+            'from hail_msgs_py.realtime import request_realtime, release_realtime, DeadlineLoop; '
             'got = request_realtime(cpu=0); loop = DeadlineLoop(1_000_000); '
             '[loop.wait_next() for _ in range(100)]; release_realtime(); '
             'print(json.dumps({"got": got, "stats": loop.stats()}))')

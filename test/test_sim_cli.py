@@ -10,7 +10,7 @@ import yaml
 
 from hail_sim import cli
 from hail_sim import uuv_kernel as K
-from hail_sim.battery import builtin_config_dir
+from hail_msgs_py.configio import builtin_config_dir
 
 
 def test_run_writes_outputs(tmp_path, capsys):

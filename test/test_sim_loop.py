@@ -11,7 +11,7 @@ from hail_msgs_py import records as r
 from hail_sim.config import load_trial, trial_from_dict
 from hail_sim.plant import Plant
 from hail_sim.sim_loop import (FINISH_BRIDGE, FINISH_DURATION, LoopProtocolError, SimLoop)
-from hail_sim.snapshot import SnapshotStore, SnapshotError, config_hash, load_snapshot
+from hail_msgs_py.snapshot import SnapshotStore, SnapshotError, config_hash, load_snapshot
 
 DEMO = 'uuv_lwv_3kt_demo'
 
@@ -132,7 +132,7 @@ def test_snapshot_store_keeps_the_last_k_and_writes_atomically(tmp_path):
 
 def test_step_index_past_2_to_32_shows_no_anomaly(tmp_path):
     """Resume a cruise at a step index just below 2**32 (13.1 h at 11 us) and run across it."""
-    config = resources.files('hail_sim') / 'config'
+    config = resources.files('hail_msgs_py') / 'config'
     mission = yaml.safe_load((config / 'missions' / 'uuv_3kt_12h.yaml').read_text())
     mission.update(name='long', duration='14 h')
     (tmp_path / 'long.yaml').write_text(yaml.safe_dump(mission))

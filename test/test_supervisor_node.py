@@ -1,10 +1,10 @@
 """The supervisor as a process: limit events, the shutdown sequence, lost-node detection."""
 
-from importlib import resources
 
 import yaml
 from harness import python_module, spin_until
 
+from hail_msgs_py.configio import builtin_config_dir
 from hail_msgs_py import contract, convert
 from hail_msgs_py.ros import create_record_subscription
 from hail_supervisor.bag import read_bag
@@ -13,7 +13,7 @@ DEMO = 'uuv_lwv_3kt_demo'
 
 
 def trial_with_limits(tmp_path, **limits):
-    trial = yaml.safe_load((resources.files('hail_sim') / 'config' / 'trials' / f'{DEMO}.yaml').read_text())
+    trial = yaml.safe_load((builtin_config_dir('trials') / f'{DEMO}.yaml').read_text())
     trial['limits'] = limits
     trial['sim']['fidelity'] = 'averaged'
     path = tmp_path / 'trial.yaml'

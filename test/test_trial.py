@@ -5,13 +5,13 @@ import os
 import signal
 import socket
 import sys
-from importlib import resources
 from pathlib import Path
 
 import pytest
 import yaml
 from harness import wait_until
 
+from hail_msgs_py.configio import builtin_config_dir
 from hail_supervisor.bag import bag_custom_data, read_bag
 
 TRIAL = 'uuv_lwv_3kt_demo'
@@ -138,7 +138,7 @@ def test_ctrl_c_stops_safely_and_still_reports(node_process, tmp_path):
 def test_killed_sim_is_restarted_from_its_snapshot_and_the_trial_completes(node_process, tmp_path):
     """Pure realtime run: kill the sim mid-trial; the supervisor reports it lost, the runner restarts
     it from the latest snapshot, and the trial ends exactly where an uninterrupted run ends."""
-    trial = yaml.safe_load((resources.files('hail_sim') / 'config' / 'trials' / f'{TRIAL}.yaml').read_text())
+    trial = yaml.safe_load((builtin_config_dir('trials') / f'{TRIAL}.yaml').read_text())
     trial['limits'] = {'stale_after': '0.5 s', 'lost_after': '1.5 s'}
     path = tmp_path / 'trial.yaml'
     path.write_text(yaml.safe_dump(trial))

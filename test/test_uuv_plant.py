@@ -222,7 +222,7 @@ def test_payload_schedule_power():
 def test_mass_dynamics_option(tmp_path):
     import yaml
 
-    from hail_sim.battery import builtin_config_dir
+    from hail_msgs_py.configio import builtin_config_dir
     from hail_sim.config import trial_from_dict
 
     veh = yaml.safe_load((builtin_config_dir('vehicles') / 'uuv_mp.yaml').read_text())
@@ -275,7 +275,7 @@ def test_long_io_period_keeps_the_speed_loop_stable(name):
     MP at 5 kn alternate between 2.17 and 2.97 m/s and draw 4.4 % more energy."""
     import yaml
 
-    from hail_sim.battery import builtin_config_dir
+    from hail_msgs_py.configio import builtin_config_dir
     from hail_sim.config import trial_from_dict
     tr = yaml.safe_load((builtin_config_dir('trials') / f'{name}.yaml').read_text())
     tr['sim'].update(averaged_io_period='500 ms')

@@ -9,7 +9,4 @@ ament_setup(
     executables={'hail-sim': 'hail_sim.cli', 'sim_node': 'hail_sim.sim_node'},
     console_scripts={'hail-sim': 'hail_sim.cli:main'},
     install_requires=['numpy', 'numba', 'PyYAML', 'pydantic', 'tqdm', 'matplotlib'],
-    # config/ is the repository's top-level config tree (a symlink here), shipped as package data.
-    package_data={'hail_sim': ['config/*/*.yaml', 'config/*/*.csv', 'config/*/*.txt',
-                               'config/*/LICENSE*', 'config/*/NOTICE*']},
 )

@@ -237,7 +237,7 @@ class BridgeNode:
         return resp
 
     def _restore(self, path: str) -> None:
-        from hail_sim.snapshot import load_snapshot, read_json_member
+        from hail_msgs_py.snapshot import load_snapshot, read_json_member
         arrays, meta = load_snapshot(path)
         st = read_json_member(arrays, 'bridge_state')
         if st is None:

@@ -1,6 +1,6 @@
 """Bench configuration (``config/benches/*.yaml``), validated with pydantic (``extra="forbid"``).
 
-Loading and error formatting reuse :mod:`hail_sim.config` (errors name the key). A resource can
+Loading and error formatting are :mod:`hail_msgs_py.configio`'s (errors name the key). A resource can
 be a VISA resource string, a pyserial URL (BK 8500), or ``emulator:<endpoint>[:tcp|:pty]``,
 resolved against the endpoints the bench emulator printed (its ``--ready-file``).
 """
@@ -12,6 +12,8 @@ from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from hail_msgs_py.configio import read_yaml, resolve_config, validate
 
 
 class _Strict(BaseModel):
@@ -118,11 +120,11 @@ class BenchFile(_Strict):
     @field_validator('test_cell')
     @classmethod
     def _known_cell(cls, v: str) -> str:
-        from hail_sim.battery import load_cell_parameters
+        # that the set is valid is checked where the run manifest is resolved (the sim's cell model)
         try:
-            load_cell_parameters(v)
-        except Exception as exc:  # noqa: BLE001 - a missing file or an invalid set, named
-            raise ValueError(f'no usable cell parameter set {v!r} ({exc.__class__.__name__})') from exc
+            resolve_config(v, 'packs')
+        except FileNotFoundError as exc:
+            raise ValueError(f'no cell parameter set {v!r}') from exc
         return v
     load: LoadSection
     supply: SupplySection | None = None
@@ -150,17 +152,12 @@ class BenchFile(_Strict):
 
 def load_bench(name_or_path: str | Path) -> BenchFile:
     """Load and validate a bench file (a name in config/benches or a path)."""
-    from hail_sim.battery import resolve_config
-    from hail_sim.config import _read_yaml, _validate
-
     path = resolve_config(name_or_path, 'benches')
-    return _validate(BenchFile, _read_yaml(Path(path)), str(path))
+    return validate(BenchFile, read_yaml(Path(path)), str(path))
 
 
 def bench_from_dict(data: dict, source: str = '<dict>') -> BenchFile:
-    from hail_sim.config import _validate
-
-    return _validate(BenchFile, data, source)
+    return validate(BenchFile, data, source)
 
 
 def resolve_resource(resource: str, endpoints: dict | None) -> str:

@@ -59,7 +59,7 @@ class DemandPump:
         except Exception:  # noqa: BLE001
             pass
         if self.realtime_priority > 0:   # this thread only (Linux: per-thread scheduling)
-            from hail_sim.realtime import request_realtime
+            from hail_msgs_py.realtime import request_realtime
             self.realtime = request_realtime(self.realtime_priority, lock_memory=False,
                                              freeze_gc=False)
         self._started.set()

@@ -28,13 +28,14 @@ Cell state array (:data:`X_SIZE`): soc, v_ts [V], v_tl [V], temperature [C], cha
 from __future__ import annotations
 
 import math
-from importlib.resources import files
 from pathlib import Path
 
 import numpy as np
 import yaml
 from numba import njit
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from hail_msgs_py.configio import resolve_config
 
 FUNC_NAMES = ('voc', 'r_s', 'r_ts', 'c_ts', 'r_tl', 'c_tl')
 F_VOC, F_RS, F_RTS, F_CTS, F_RTL, F_CTL = range(6)
@@ -210,24 +211,6 @@ class CellParameters(BaseModel):
         x = np.zeros(X_SIZE)
         x[X_SOC] = soc
         return float(cell_ocv(self.to_array(), x))
-
-
-def builtin_config_dir(kind: str) -> Path:
-    """Directory of built-in configs of ``kind`` (vehicles, packs, missions, trials)."""
-    return Path(str(files('hail_sim') / 'config' / kind))
-
-
-def resolve_config(name_or_path: str | Path, kind: str) -> Path:
-    """A user path if it exists, else the built-in ``config/<kind>/<name>.yaml``."""
-    p = Path(name_or_path)
-    if p.suffix in ('.yaml', '.yml') and p.exists():
-        return p
-    cand = builtin_config_dir(kind) / f'{name_or_path}.yaml'
-    if cand.exists():
-        return cand
-    if p.exists():
-        return p
-    raise FileNotFoundError(f'no {kind} config named {name_or_path!r} (looked for {p} and {cand})')
 
 
 def load_cell_parameters(name_or_path: str | Path) -> CellParameters:

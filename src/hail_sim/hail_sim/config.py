@@ -1,6 +1,6 @@
 """Configuration models and loaders: UUV vehicles, missions, trials (pydantic, ``extra="forbid"``).
 
-Dimensional values carry units (see :mod:`hail_sim.units`). Everything is validated on load:
+Dimensional values carry units (see :mod:`hail_msgs_py.units`). Everything is validated on load:
 unknown keys, missing values, wrong units, out-of-range values and a plant step too large for the
 switching model are rejected with a message that names the key (:class:`ConfigError`).
 
@@ -15,28 +15,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .battery import CellParameters, load_cell_parameters, resolve_config
-from .units import Q, QList
+from hail_msgs_py.configio import ConfigError, format_validation_error, read_yaml, resolve_config, validate
 
+from hail_msgs_py.units import Q, QList
 
-class ConfigError(ValueError):
-    """Invalid configuration; the message names the offending key(s)."""
-
-
-def _fmt_validation_error(err: ValidationError, source: str) -> str:
-    lines = [f'invalid configuration in {source}:']
-    for e in err.errors():
-        loc = '.'.join(str(p) for p in e['loc']) or '<top level>'
-        msg = e['msg']
-        if e['type'] == 'extra_forbidden':
-            msg = 'unknown key'
-        elif e['type'] == 'missing':
-            msg = 'missing value'
-        lines.append(f'  {loc}: {msg}')
-    return '\n'.join(lines)
+from .battery import CellParameters, load_cell_parameters
 
 
 class _Strict(BaseModel):
@@ -467,7 +452,7 @@ class TrialConfig(BaseModel):
                     try:
                         data = {**data, key: model.model_validate(val)}
                     except ValidationError as e:
-                        raise ValueError(f'section {key!r}: {_fmt_validation_error(e, key)}') from None
+                        raise ValueError(f'section {key!r}: {format_validation_error(e, key)}') from None
         return data
 
     def section(self, name: str) -> Any:
@@ -505,33 +490,18 @@ class ResolvedTrial(BaseModel):
 # ------------------------------------------------------------------------------------------------
 
 
-def _read_yaml(path: Path) -> dict:
-    with open(path) as fh:
-        data = yaml.safe_load(fh)
-    if not isinstance(data, dict):
-        raise ConfigError(f'{path}: expected a mapping at the top level')
-    return data
-
-
-def _validate(model: type[BaseModel], data: dict, source: str):
-    try:
-        return model.model_validate(data)
-    except ValidationError as e:
-        raise ConfigError(_fmt_validation_error(e, source)) from None
-
-
 def load_vehicle(name_or_path: str | Path) -> VehicleConfig | HevVehicleConfig:
     path = resolve_config(name_or_path, 'vehicles')
-    data = _read_yaml(path)
+    data = read_yaml(path)
     model = HevVehicleConfig if data.get('kind') == 'hev_vehicle' else VehicleConfig
-    return _validate(model, data, str(path))
+    return validate(model, data, str(path))
 
 
 def load_mission(name_or_path: str | Path) -> MissionConfig | HevMissionConfig:
     path = resolve_config(name_or_path, 'missions')
-    data = _read_yaml(path)
+    data = read_yaml(path)
     model = HevMissionConfig if data.get('kind') == 'hev_mission' else MissionConfig
-    return _validate(model, data, str(path))
+    return validate(model, data, str(path))
 
 
 HEV_MAX_CELL_VOLTAGE = 4.2  # the bus is the pack: its highest voltage sets the current slew
@@ -576,7 +546,7 @@ def resolve_trial(trial: TrialConfig, base_dir: Path | None = None, source: str 
     except FileNotFoundError as e:
         raise ConfigError(f'{source}: {e}') from None
     except ValidationError as e:
-        raise ConfigError(_fmt_validation_error(e, 'pack.cell')) from None
+        raise ConfigError(format_validation_error(e, 'pack.cell')) from None
     sim = trial.sim
     errors = []
     hmax = switching_step_limit(vehicle)
@@ -642,15 +612,15 @@ def load_trial(name_or_path: str | Path, overrides: dict[str, Any] | None = None
     """Load, validate and resolve a trial (built-in name or path). ``overrides`` are merged into
     the trial's ``sim`` section (e.g. ``{"fidelity": "averaged"}``) before validation."""
     path = resolve_config(name_or_path, 'trials')
-    data = _read_yaml(path)
+    data = read_yaml(path)
     if overrides:
         data = {**data, 'sim': {**(data.get('sim') or {}), **overrides}}
-    trial = _validate(TrialConfig, data, str(path))
+    trial = validate(TrialConfig, data, str(path))
     return resolve_trial(trial, base_dir=path.parent, source=str(path))
 
 
 def trial_from_dict(data: dict, base_dir: Path | None = None, source: str = '<dict>') -> ResolvedTrial:
-    trial = _validate(TrialConfig, data, source)
+    trial = validate(TrialConfig, data, source)
     return resolve_trial(trial, base_dir=base_dir, source=source)
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .battery import builtin_config_dir
+from hail_msgs_py.configio import builtin_config_dir
 
 BUILTIN_CSV = ('udds', 'hwfet', 'us06')
 BUILTIN = BUILTIN_CSV + ('ftp75',)

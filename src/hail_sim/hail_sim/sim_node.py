@@ -87,7 +87,7 @@ class SimNode:
 
         from .config import load_trial
         from .plant import Plant
-        from .snapshot import SnapshotStore, config_hash, load_snapshot, read_json_member
+        from hail_msgs_py.snapshot import SnapshotStore, config_hash, load_snapshot, read_json_member
 
         self.rclpy = rclpy
         self.node = node = Node(contract.SIM_NODE)
@@ -332,7 +332,7 @@ class SimNode:
 
     def _snapshot(self, reason: str, bridge_state: dict | None = None,
                   held_reply: r.PackFeedback | None = None) -> str:
-        from .snapshot import json_member
+        from hail_msgs_py.snapshot import json_member
 
         arrays = self.loop.state_arrays()
         if bridge_state is not None:
@@ -582,7 +582,7 @@ class SimNode:
 
     # -- realtime --------------------------------------------------------------------------------
     def _run_realtime(self) -> None:
-        from .realtime import DeadlineLoop, OverrunPolicy, release_realtime, request_realtime
+        from hail_msgs_py.realtime import DeadlineLoop, OverrunPolicy, release_realtime, request_realtime
 
         p = self.p
         if p['realtime_priority'] > 0:

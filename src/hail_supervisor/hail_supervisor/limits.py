@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pydantic import BaseModel, ConfigDict, Field
 
 from hail_msgs_py import records as r
-from hail_sim.units import Q
+from hail_msgs_py.units import Q
 
 
 class Action(str, enum.Enum):

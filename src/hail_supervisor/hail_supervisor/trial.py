@@ -154,7 +154,7 @@ class TrialRunner:
         return p
 
     def _custom_data(self) -> Path:
-        from hail_sim.snapshot import config_hash, software_version
+        from hail_msgs_py.snapshot import config_hash, software_version
         data = {'hail.trial': self.rt.trial.model_dump(mode='json'),
                 'hail.vehicle': self.rt.vehicle.model_dump(mode='json'),
                 'hail.mission': self.rt.mission.model_dump(mode='json'),
@@ -295,7 +295,7 @@ class TrialRunner:
         """Lockstep: the bridge tripped to its safe state when the sim went (its command
         watchdog) and the emulator's time has run past the snapshot. Both are replaced by fresh
         processes, the bridge restoring itself and the emulator from the snapshot."""
-        from hail_sim.snapshot import load_snapshot
+        from hail_msgs_py.snapshot import load_snapshot
         _, meta = load_snapshot(snap)
         if not meta.get('bridge_state'):
             raise TrialError(f'{snap.name} holds no bridge state: the lockstep bench cannot continue from it')

@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     described = server.describe()
     if args.realtime_priority > 0:
-        from hail_sim.realtime import request_realtime
+        from hail_msgs_py.realtime import request_realtime
         described['realtime'] = request_realtime(args.realtime_priority, lock_memory=False,
                                                  freeze_gc=False)
     info = json.dumps(described)

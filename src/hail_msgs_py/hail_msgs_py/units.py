@@ -12,7 +12,7 @@ import math
 import re
 from typing import Annotated, Any
 
-from pydantic import BeforeValidator
+from pydantic import BeforeValidator, ValidationInfo
 
 # unit string -> (SI dimension, factor to SI)
 _UNITS: dict[str, tuple[str, float]] = {
@@ -107,11 +107,26 @@ def list_to_si(value: Any, dim: str) -> list[float]:
     return out
 
 
+def _resolved(info: ValidationInfo) -> bool:
+    """Validating a resolved configuration (the run manifest): values are already SI numbers."""
+    return bool(info.context and info.context.get('si'))
+
+
 def Q(dim: str):  # noqa: N802 - reads like a type
-    """Annotated float type: a quantity of dimension ``dim`` converted to SI."""
-    return Annotated[float, BeforeValidator(lambda v, _d=dim: to_si(v, _d))]
+    """Annotated float type: a quantity of dimension ``dim`` converted to SI. A resolved
+    configuration (validation context ``{'si': True}``) holds SI numbers: taken as they are."""
+    def check(v, info: ValidationInfo, _d=dim):
+        if _resolved(info) and isinstance(v, (int, float)) and not isinstance(v, bool):
+            return float(v)
+        return to_si(v, _d)
+    return Annotated[float, BeforeValidator(check)]
 
 
 def QList(dim: str):  # noqa: N802
-    """Annotated list type: ``{unit, values}`` converted to a list of SI floats."""
-    return Annotated[list[float], BeforeValidator(lambda v, _d=dim: list_to_si(v, _d))]
+    """Annotated list type: ``{unit, values}`` converted to a list of SI floats (SI numbers as
+    they are in a resolved configuration)."""
+    def check(v, info: ValidationInfo, _d=dim):
+        if _resolved(info) and isinstance(v, list):
+            return [float(x) for x in v]
+        return list_to_si(v, _d)
+    return Annotated[list[float], BeforeValidator(check)]
