@@ -32,7 +32,7 @@ def test_config_takes_units_and_names_bad_keys():
 
 
 def test_soc_stop_ends_the_trial_once_and_start_soc_is_checked():
-    m = LimitMonitor(LimitsConfig())
+    m = LimitMonitor(LimitsConfig(), test_series=5)
     ev = m.on_sim_pack(pack(soc=0.80), 0.0)
     assert [e.kind for e in ev] == ['soc_start'] and ev[0].action is Action.WARN
     assert m.on_sim_pack(pack(soc=0.2001), 1.0) == []
@@ -43,20 +43,20 @@ def test_soc_stop_ends_the_trial_once_and_start_soc_is_checked():
 
 
 def test_cell_voltage_is_debounced_and_uses_the_worst_cell():
-    m = LimitMonitor(LimitsConfig(debounce_samples=3))
+    m = LimitMonitor(LimitsConfig(debounce_samples=3), test_series=5)
     spike = pack(v=14.0, source='test_pack')  # 2.8 V per cell, one sample
     assert m.on_test_pack(spike, 0.0) == []
     assert m.on_test_pack(pack(v=19.0, source='test_pack'), 0.1) == []
     assert m.on_test_pack(spike, 0.2) == [] and m.on_test_pack(spike, 0.3) == []
     ev = m.on_test_pack(spike, 0.4)
     assert ev[0].kind == 'cell_voltage' and ev[0].action is Action.SAFE_STOP and ev[0].level is r.Level.ERROR
-    m2 = LimitMonitor(LimitsConfig(debounce_samples=1))
+    m2 = LimitMonitor(LimitsConfig(debounce_samples=1), test_series=5)
     ev = m2.on_test_pack(pack(v=20.0, cells=(4.0, 4.0, 4.25, 3.9, 3.85), source='test_pack'), 0.0)
     assert ev and 'above 4.2 V' in ev[0].message and '4.250' in ev[0].message
 
 
 def test_temperature_warns_then_trips():
-    m = LimitMonitor(LimitsConfig(debounce_samples=2))
+    m = LimitMonitor(LimitsConfig(debounce_samples=2), test_series=5)
     t = lambda c: r.TemperatureReading(0, c)  # noqa: E731
     assert [e.kind for e in m.on_temperature(t(41.0), 0)] == ['temperature_warn']
     assert m.on_temperature(t(46.0), 1) == []
@@ -66,7 +66,7 @@ def test_temperature_warns_then_trips():
 
 
 def test_bridge_trip_reported_by_the_bridge():
-    m = LimitMonitor(LimitsConfig())
+    m = LimitMonitor(LimitsConfig(), test_series=5)
     assert m.on_feedback(r.PackFeedback(0, 19.0, 1.0, 25.0), 0) == []
     ev = m.on_feedback(r.PackFeedback(0, 19.0, 0.0, 46.0, r.PackHealth.OVERHEAT, False), 1)
     assert ev[0].kind == 'bridge_trip' and 'OVERHEAT' in ev[0].message

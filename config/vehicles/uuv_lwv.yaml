@@ -30,7 +30,6 @@ hil:
   dc_supply_current: 3.0 A           # I_dc_supply
   prgm_trim: 0 A                     # I_prgm_trim
   cmd_quantization: 20 mA            # i_dc_load_cmd_quantization_intv
-  cells_in_test_pack: 5              # Cells_in_pack
   gpib_sample_time: 0.25 s           # T_gpib_device_sample
   dc_load_addr: 1                    # dc_load_addr
   icmd2vprgm_trim: 0.98814229        # Icmd2Vprgm_gain = 10/I_dc_cmd_upperlimit * 1/1.012

@@ -5,7 +5,8 @@ The only module of hail_msgs_py that imports rclpy.
 
 from __future__ import annotations
 
-from typing import Callable
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
 
 from .env import apply_ros_defaults
 from .contract import QosSpec, TopicSpec, TOPICS
@@ -51,6 +52,42 @@ def create_record_subscription(node, topic: str | TopicSpec, callback: Callable,
         qos if qos is not None else qos_profile(spec.qos), **kwargs)
 
 
+@dataclass(frozen=True)
+class Param:
+    """A node parameter, declared once: its default, what it means, its unit and range, and whether
+    a change at run time is honoured (read_only: rclpy refuses a set, saying why)."""
+
+    name: str
+    default: Any
+    description: str
+    unit: str = ''
+    read_only: bool = True
+    min: float | None = None
+    max: float | None = None
+
+    def help(self) -> str:
+        unit = f' [{self.unit}]' if self.unit else ''
+        return f'{self.description}{unit} (default {self.default!r})'
+
+
+def declare_parameters(node, params: Sequence[Param]) -> dict[str, Any]:
+    """Declare ``params`` on ``node`` with their descriptors; returns {name: value}."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+    out = {}
+    for p in params:
+        d = ParameterDescriptor(description=p.help(), read_only=p.read_only)
+        if p.min is not None or p.max is not None:
+            lo = p.min if p.min is not None else -1e308
+            hi = p.max if p.max is not None else 1e308
+            if isinstance(p.default, int) and not isinstance(p.default, bool):
+                d.integer_range = [IntegerRange(from_value=int(max(lo, -2**63)),
+                                                to_value=int(min(hi, 2**63 - 1)))]
+            elif isinstance(p.default, float):
+                d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi))]
+        out[p.name] = node.declare_parameter(p.name, p.default, d).value
+    return out
+
+
 def init(args=None, context=None):
     """rclpy.init after the safe environment defaults: every participant of this process is made
     after them (the only way HAIL code makes a context).
@@ -76,7 +113,7 @@ def shutdown_exceptions() -> tuple[type[BaseException], ...]:
     return (KeyboardInterrupt, ExternalShutdownException)
 
 
-def parse_node_args(prog: str, description: str, parameters: dict[str, str], argv=None):
+def parse_node_args(prog: str, description: str, parameters, argv=None):
     """Command line of a HAIL node: --help documents its ROS parameters; other arguments after
     --ros-args go to rclpy. Returns (argparse namespace, full argv for rclpy.init).
 
@@ -94,6 +131,8 @@ def parse_node_args(prog: str, description: str, parameters: dict[str, str], arg
             depth = 0
         elif not depth:
             own.append(a)
+    if not isinstance(parameters, dict):  # a sequence of Param
+        parameters = {p.name: p.help() for p in parameters}
     epilog = 'ROS parameters (--ros-args -p name:=value, or --params-file file.yaml):\n' + '\n'.join(
         f'  {k:<24} {v}' for k, v in parameters.items())
     parser = argparse.ArgumentParser(prog=prog, description=description, epilog=epilog,
@@ -101,7 +140,7 @@ def parse_node_args(prog: str, description: str, parameters: dict[str, str], arg
     return parser.parse_args(own), full
 
 
-def run_node(prog: str, doc: str, parameters: dict[str, str], build, argv=None) -> int:
+def run_node(prog: str, doc: str, parameters, build, argv=None) -> int:
     """The main() of a HAIL node process, one way for every node.
 
     `build(rclpy)` returns the node object: `.spin()`, `.exit_code`, `.node`, and optionally

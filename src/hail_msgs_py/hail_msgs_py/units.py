@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import dataclass
 from typing import Annotated, Any
 
 from pydantic import BeforeValidator, ValidationInfo
@@ -107,6 +108,18 @@ def list_to_si(value: Any, dim: str) -> list[float]:
     return out
 
 
+@dataclass(frozen=True)
+class SIUnit:
+    """Marks a field as a quantity: the SI unit its value is held in."""
+
+    unit: str
+
+
+def unit_of(field) -> str:
+    """The SI unit of a pydantic field declared with :func:`Q` or :func:`QList` ('' if none)."""
+    return next((m.unit for m in field.metadata if isinstance(m, SIUnit)), '')
+
+
 def _resolved(info: ValidationInfo) -> bool:
     """Validating a resolved configuration (the run manifest): values are already SI numbers."""
     return bool(info.context and info.context.get('si'))
@@ -119,7 +132,7 @@ def Q(dim: str):  # noqa: N802 - reads like a type
         if _resolved(info) and isinstance(v, (int, float)) and not isinstance(v, bool):
             return float(v)
         return to_si(v, _d)
-    return Annotated[float, BeforeValidator(check)]
+    return Annotated[float, BeforeValidator(check), SIUnit(dim)]
 
 
 def QList(dim: str):  # noqa: N802
@@ -129,4 +142,4 @@ def QList(dim: str):  # noqa: N802
         if _resolved(info) and isinstance(v, list):
             return [float(x) for x in v]
         return list_to_si(v, _d)
-    return Annotated[list[float], BeforeValidator(check)]
+    return Annotated[list[float], BeforeValidator(check), SIUnit(dim)]

@@ -50,14 +50,15 @@ class PackConfig(_Strict):
 
 
 class HilConfig(_Strict):
-    """Seed bench parameters (appendix A 'HIL sim parameters'); recorded for the bridge."""
+    """Seed bench parameters (appendix A 'HIL sim parameters'), recorded. The test pack is the
+    bench's (``test_series`` x ``test_parallel`` in the bench file), not the vehicle's: the
+    seed's Cells_in_pack = 5 is the emulated bench's test_series."""
 
     undervolt: Q('V') = Field(gt=0.0)
     overvolt: Q('V') = Field(gt=0.0)
     dc_supply_current: Q('A') = Field(ge=0.0)
     prgm_trim: Q('A')
     cmd_quantization: Q('A') = Field(gt=0.0)
-    cells_in_test_pack: int = Field(ge=1)
     gpib_sample_time: Q('s') = Field(gt=0.0)
     dc_load_addr: int = Field(ge=0)
     icmd2vprgm_trim: float = Field(gt=0.0, description='second term of Icmd2Vprgm_gain (1/1.012)')
@@ -479,10 +480,23 @@ class ResolvedTrial(BaseModel):
         return self.trial.sim.switching_step if f == 'switching' else self.trial.sim.averaged_step
 
     def io_period(self, fidelity: str | None = None) -> float:
+        """The I/O period the trial asks for (the plant runs a whole number of steps:
+        :meth:`steps_per_period`)."""
         f = fidelity or self.fidelity
         if f == 'averaged' and self.trial.sim.averaged_io_period is not None:
             return self.trial.sim.averaged_io_period
         return self.trial.sim.io_period
+
+    def steps_per_period(self, fidelity: str | None = None) -> int:
+        """Plant steps per I/O period: the requested period rounded to whole steps (validation
+        accepted it only if close)."""
+        return max(1, int(round(self.io_period(fidelity) / self.step(fidelity))))
+
+    def dump(self) -> dict:
+        """The resolved configuration as SI numbers (the run manifest's ``resolved``):
+        :func:`trial_from_resolved` rebuilds this trial from it, bit for bit."""
+        return {'trial': self.trial.model_dump(mode='json'), 'vehicle': self.vehicle.model_dump(mode='json'),
+                'mission': self.mission.model_dump(mode='json'), 'cell': self.cell.model_dump(mode='json')}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -624,6 +638,20 @@ def trial_from_dict(data: dict, base_dir: Path | None = None, source: str = '<di
     return resolve_trial(trial, base_dir=base_dir, source=source)
 
 
+def trial_from_resolved(resolved: dict, source: str = '<manifest>') -> ResolvedTrial:
+    """A trial from a run manifest's ``resolved`` configs (:meth:`ResolvedTrial.dump`): SI numbers,
+    no file read but the drive cycles'. It was checked when the manifest was resolved."""
+    si = {'si': True}
+    vdata, mdata = resolved['vehicle'], resolved['mission']
+    vmodel = HevVehicleConfig if vdata.get('kind') == 'hev_vehicle' else VehicleConfig
+    mmodel = HevMissionConfig if mdata.get('kind') == 'hev_mission' else MissionConfig
+    return ResolvedTrial(trial=validate(TrialConfig, resolved['trial'], f'{source}: resolved.trial', si),
+                         vehicle=validate(vmodel, vdata, f'{source}: resolved.vehicle', si),
+                         mission=validate(mmodel, mdata, f'{source}: resolved.mission', si),
+                         cell=validate(CellParameters, resolved['cell'], f'{source}: resolved.cell', si),
+                         source=source)
+
+
 def knots(v: float) -> float:
     return v * 3600.0 / 1852.0
 
@@ -640,6 +668,7 @@ __all__ = [
     'load_mission',
     'load_trial',
     'trial_from_dict',
+    'trial_from_resolved',
     'register_trial_section',
     'switching_step_limit',
     'knots',

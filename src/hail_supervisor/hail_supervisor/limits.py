@@ -43,7 +43,6 @@ class LimitsConfig(BaseModel):
     soc_start: float = Field(0.85, gt=0.0, le=1.0)
     soc_start_tolerance: float = Field(0.02, ge=0.0, le=1.0)
     soc_stop: float = Field(0.20, ge=0.0, lt=1.0)
-    test_pack_cells: int = Field(5, ge=1, le=1000)
     cell_voltage_min: Q('V') = Field(3.0, gt=0.0)
     cell_voltage_max: Q('V') = Field(4.2, gt=0.0)
     temperature_warn: Q('degC') = 40.0
@@ -90,6 +89,7 @@ class _Debounce:
 @dataclass
 class LimitMonitor:
     cfg: LimitsConfig
+    test_series: int = 0  # cells in series in the test pack (the run manifest's); 0: no test pack
     watched: tuple[str, ...] = ('sim', 'bridge')  # sources whose silence matters
     latched: set[str] = field(default_factory=set)
     last_seen: dict[str, float] = field(default_factory=dict)
@@ -144,7 +144,11 @@ class LimitMonitor:
         if s.cell_voltages_v:
             lo, hi = min(s.cell_voltages_v), max(s.cell_voltages_v)
         else:
-            lo = hi = s.voltage_v / c.test_pack_cells
+            if self.test_series < 1:  # never a crash in a limit check: a fault, named
+                a = c.actions.cell_voltage
+                return ev + self._fire('cell_voltage', self._fault_level(a), a,
+                                       'a test-pack state arrived but the run has no test pack')
+            lo = hi = s.voltage_v / self.test_series
         if not math.isfinite(lo):
             return ev
         a = c.actions.cell_voltage

@@ -1,0 +1,174 @@
+"""The run manifest: one resolved, validated description of a run, read by every node and the report.
+
+`hail trial` resolves a trial once (trial, vehicle, mission, cell, bench, limits, timing, seeds)
+into a :class:`RunManifest`, writes it to ``<run>/manifest.json`` and into the bag's metadata, and
+hands each node its path (parameter ``manifest``). No node reads the trial YAML again: the sim
+rebuilds its plant from ``resolved`` (SI numbers, validated with context ``{'si': True}``), the
+bridge takes the packs, the I/O period and its bench from here, the supervisor its limits, the
+report the test pack and the period.
+
+Times are integer nanoseconds where they must be exact (the plant step and the I/O period are a
+whole number of nanoseconds; the period is a whole number of steps). Every limit carries where its
+value came from. The manifest also defines the run's other files (results written by the nodes
+when they end, :func:`write_json_atomic`). No rclpy here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from .configio import ConfigError, validate
+
+SCHEMA_VERSION = 1
+MANIFEST_FILE = 'manifest.json'
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra='forbid', frozen=True)
+
+
+class PackSpec(_Strict):
+    """A pack: ``series`` cells in series, ``parallel`` strings, of cell ``cell``."""
+
+    cell: str = Field(description='cell parameter set name (config/packs) or path')
+    series: int = Field(ge=1)
+    parallel: int = Field(ge=1)
+
+    @property
+    def cells(self) -> int:
+        return self.series * self.parallel
+
+
+class TimingSpec(_Strict):
+    mode: Literal['pure', 'hail']
+    timing: Literal['asap', 'lockstep', 'realtime']
+    fidelity: Literal['switching', 'averaged']
+    plant_step_ns: int = Field(gt=0)
+    steps_per_period: int = Field(ge=1)
+    io_period_ns: int = Field(gt=0, description='plant_step_ns * steps_per_period, exactly')
+    duration_s: float = Field(gt=0, description='sim seconds this run covers')
+    n_periods: int = Field(ge=1)
+    snapshot_period_s: float = Field(0.0, ge=0)
+    overrun_policy: Literal['continue', 'hold', 'trip'] = 'trip'
+
+    @model_validator(mode='after')
+    def _exact(self):
+        if self.io_period_ns != self.plant_step_ns * self.steps_per_period:
+            raise ValueError('io_period_ns must be plant_step_ns * steps_per_period')
+        return self
+
+    @property
+    def io_period_s(self) -> float:
+        return self.io_period_ns * 1e-9
+
+
+class LimitSpec(_Strict):
+    value: Any
+    unit: str = ''
+    source: str = Field(description="where the value came from: 'trial <path>: limits.<key>', 'default', ...")
+
+
+class BenchSpec(_Strict):
+    name: str
+    source: str = Field(description='the bench file, resolved')
+    emulated: bool = Field(description="its instruments are 'emulator:' resources (hail-bench)")
+    config: dict = Field(description='the validated bench file (the bridge builds its instruments from it)')
+
+
+class EmulatorSpec(_Strict):
+    imperfections: Literal['ideal', 'seed'] = 'ideal'
+    latency_s: float = Field(0.0, ge=0)
+    seed: int = 1
+    lockstep: bool = False
+
+
+class TrialSpec(_Strict):
+    name: str
+    description: str = ''
+    source: str
+    config_hash: str = Field(description='sha256 of the resolved trial, vehicle, mission and fidelity')
+
+
+class ResolvedConfigs(_Strict):
+    """The trial's configuration in SI numbers, complete: the sim needs no file but the cycles'."""
+
+    trial: dict
+    vehicle: dict
+    mission: dict
+    cell: dict
+
+
+class RunManifest(_Strict):
+    schema_version: int = SCHEMA_VERSION
+    run_id: str
+    created_utc: str
+    trial: TrialSpec
+    timing: TimingSpec
+    sim_pack: PackSpec
+    test_pack: PackSpec | None = Field(None, description='the bench pack for sim_pack (hail only)')
+    bench: BenchSpec | None = None
+    emulator: EmulatorSpec | None = None
+    limits: dict[str, LimitSpec] = Field(description="the supervisor's limits in force, SI values")
+    actions: dict[str, str] = Field(description='what each limit does when it fires')
+    software: dict[str, str]
+    resolved: ResolvedConfigs
+
+    @model_validator(mode='after')
+    def _hail_has_bench(self):
+        if self.schema_version != SCHEMA_VERSION:
+            raise ValueError(f'schema_version {self.schema_version}: this HAIL reads {SCHEMA_VERSION}')
+        if (self.timing.mode == 'hail') != (self.test_pack is not None and self.bench is not None):
+            raise ValueError('a hail run needs test_pack and bench, a pure run neither')
+        return self
+
+    @property
+    def test_scale(self) -> float:
+        """Power scale from the test pack to the simulated pack (seed eq. 2.1/2.2)."""
+        if self.test_pack is None:
+            return 1.0
+        return self.sim_pack.cells / self.test_pack.cells
+
+    def limit_values(self) -> dict[str, Any]:
+        return {k: v.value for k, v in self.limits.items()}
+
+
+def write_json_atomic(path: str | os.PathLike, data: Any) -> Path:
+    """Write JSON to a temporary file beside ``path``, fsync, rename: never a half file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
+    with open(tmp, 'w') as f:
+        json.dump(data, f, indent=2)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def write_manifest(path: str | os.PathLike, manifest: RunManifest) -> Path:
+    return write_json_atomic(path, manifest.model_dump(mode='json'))
+
+
+def load_manifest(path: str | os.PathLike) -> RunManifest:
+    """The manifest at ``path`` (a run directory or the file), validated."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / MANIFEST_FILE
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f'no run manifest at {p}') from None
+    except json.JSONDecodeError as e:
+        raise ConfigError(f'{p}: not a valid run manifest (JSON: {e})') from None
+    if not isinstance(data, dict):
+        raise ConfigError(f'{p}: not a valid run manifest (expected a mapping)')
+    return validate(RunManifest, data, str(p))
+
+
+def manifest_from_json(text: str, source: str = '<manifest>') -> RunManifest:
+    return validate(RunManifest, json.loads(text), source)

@@ -1,0 +1,141 @@
+"""Resolving a run: trial + bench + options -> one validated :class:`RunManifest` (no rclpy).
+
+This is the only place that reads a trial's and a bench's files for a run. Everything is checked
+here, before any process starts: the trial (vehicle, mission, cell, timing), the bench and its test
+cell, the supervisor's limits, the requested duration against the mission.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import platform
+import uuid
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from hail_msgs_py.configio import ConfigError, format_validation_error, resolve_config
+from hail_msgs_py.manifest import (
+    BenchSpec,
+    EmulatorSpec,
+    LimitSpec,
+    PackSpec,
+    RunManifest,
+    TimingSpec,
+    TrialSpec,
+)
+from hail_msgs_py.snapshot import config_hash
+from hail_msgs_py.units import unit_of
+
+from .limits import LimitsConfig
+
+_SOFTWARE = ('hail_msgs_py', 'hail_sim', 'hail_hw_bridge', 'hail_supervisor', 'numpy', 'numba',
+             'pydantic', 'rosbags', 'ros-jazzy-rclpy', 'pyvisa', 'pyvisa-py', 'pyserial')
+
+
+def software_versions() -> dict[str, str]:
+    out = {'python': platform.python_version()}
+    for name in _SOFTWARE:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = 'not installed'
+    return out
+
+
+def exact_ns(seconds: float, what: str) -> int:
+    """``seconds`` as a whole number of nanoseconds, or a ConfigError naming ``what``."""
+    ns = round(seconds * 1e9)
+    if ns <= 0 or abs(ns - seconds * 1e9) > 1e-3:
+        raise ConfigError(f'{what} = {seconds!r} s is not a whole number of nanoseconds')
+    return int(ns)
+
+
+def resolve_limits(section: dict | None, source: str) -> tuple[LimitsConfig, dict[str, LimitSpec]]:
+    """The supervisor's limits from a trial's ``limits`` section, each value with its source."""
+    section = section or {}
+    try:
+        cfg = LimitsConfig.model_validate(section)
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(e, f'{source}: limits').replace(
+            '\n  ', '\n  limits.')) from None
+    except ValueError as e:  # the cross-checks of model_post_init
+        raise ConfigError(f'invalid configuration in {source}: {e}') from None
+    units = {name: unit_of(field) for name, field in LimitsConfig.model_fields.items()}
+    specs = {}
+    for name, value in cfg.model_dump(mode='json', exclude={'actions'}).items():
+        where = f'trial {source}: limits.{name}' if name in section else 'default'
+        specs[name] = LimitSpec(value=value, unit=units.get(name, ''), source=where)
+    return cfg, specs
+
+
+def resolve_run(trial: str | Path, *, bench: str = 'none', timing: str = '', fidelity: str | None = None,
+                duration_s: float | None = None, imperfections: str = 'ideal', latency_s: float = 0.0,
+                seed: int = 1, snapshot_period_s: float = 0.0, overrun_policy: str = 'trip',
+                run_id: str | None = None) -> RunManifest:
+    """Resolve a run. ``bench``: 'none' (pure), 'emulated' or a bench name/path."""
+    from hail_hw_bridge.config import load_bench
+    from hail_sim.battery import load_cell_parameters
+    from hail_sim.config import load_trial
+
+    rt = load_trial(trial, {'fidelity': fidelity} if fidelity else None)
+    source = str(Path(rt.source).resolve())
+    fid = rt.fidelity
+    pure = bench == 'none'
+    timing = timing or ('asap' if pure else 'lockstep')
+    bench_spec = test_pack = emulator = None
+    if pure:
+        if timing == 'lockstep':
+            raise ConfigError('lockstep needs a bench (--bench emulated or a bench config)')
+        if timing not in ('asap', 'realtime'):
+            raise ConfigError(f'timing {timing!r}: use asap or realtime without a bench')
+    else:
+        if timing not in ('lockstep', 'realtime'):
+            raise ConfigError(f'timing {timing!r}: use lockstep or realtime with a bench')
+        bench_path = resolve_config(bench, 'benches')
+        b = load_bench(bench_path)
+        try:
+            load_cell_parameters(b.test_cell)
+        except (ValidationError, ValueError) as e:
+            raise ConfigError(f'{bench_path}: test_cell {b.test_cell!r} is not a usable cell parameter '
+                              f'set: {e}') from None
+        emulated = 'emulator:' in b.model_dump_json()  # its instruments are hail-bench's
+        if not emulated and timing == 'lockstep':
+            raise ConfigError('real instruments cannot run in lockstep: use --timing realtime')
+        bench_spec = BenchSpec(name=b.name, source=str(Path(bench_path).resolve()), emulated=emulated,
+                               config=b.model_dump(mode='json'))
+        test_pack = PackSpec(cell=b.test_cell, series=b.test_series, parallel=b.test_parallel)
+        if emulated:
+            emulator = EmulatorSpec(imperfections=imperfections, latency_s=latency_s, seed=seed,
+                                    lockstep=timing == 'lockstep')
+    h_ns = exact_ns(rt.step(), 'plant step')
+    n_sub = rt.steps_per_period()
+    mission_s = float(rt.mission.duration)
+    if duration_s is not None and duration_s > mission_s * (1 + 1e-9):
+        raise ConfigError(f'--duration {duration_s:g} s is longer than mission {rt.mission.name!r} '
+                          f'({mission_s:g} s): shorten it or use a longer mission')
+    duration = float(duration_s) if duration_s else mission_s
+    n_periods = int(round(duration / (n_sub * rt.step())))  # as the sim loop counts them
+    if n_periods < 1:
+        raise ConfigError(f'--duration {duration:g} s is shorter than one I/O period')
+    t = TimingSpec(mode='pure' if pure else 'hail', timing=timing, fidelity=fid, plant_step_ns=h_ns,
+                   steps_per_period=n_sub, io_period_ns=h_ns * n_sub, duration_s=duration,
+                   n_periods=n_periods, snapshot_period_s=snapshot_period_s, overrun_policy=overrun_policy)
+    limits_cfg, limits = resolve_limits(rt.trial.section('limits'), source)
+    pack = rt.vehicle.pack
+    return RunManifest(
+        run_id=run_id or uuid.uuid4().hex[:12],
+        created_utc=dt.datetime.now(dt.timezone.utc).isoformat(timespec='seconds'),
+        trial=TrialSpec(name=rt.trial.name, description=rt.trial.description, source=source,
+                        config_hash=config_hash(rt.trial, rt.vehicle, rt.mission, fid)),
+        timing=t, sim_pack=PackSpec(cell=pack.cell, series=pack.n_series, parallel=pack.m_parallel),
+        test_pack=test_pack, bench=bench_spec, emulator=emulator, limits=limits,
+        actions={k: v.value for k, v in limits_cfg.actions},
+        software=software_versions(), resolved=rt.dump())
+
+
+def limits_of(manifest: RunManifest) -> LimitsConfig:
+    """The supervisor's LimitsConfig from a manifest (SI values, as resolved)."""
+    return LimitsConfig.model_validate({**manifest.limit_values(), 'actions': manifest.actions},
+                                       context={'si': True})
