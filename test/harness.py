@@ -57,3 +57,26 @@ def spin_for(node, seconds: float) -> None:
         spin_until(node, lambda: False, seconds)
     except WaitTimeout:
         pass
+
+
+def write_run_manifest(path, trial: str = 'uuv_lwv_3kt_hail_demo', sim: dict | None = None,
+                       limits: dict | None = None, **run):
+    """A run manifest at ``path`` as `hail trial` resolves it (``run``: bench, timing, duration_s,
+    ...: :func:`hail_supervisor.resolve.resolve_run`). ``sim`` and ``limits`` are merged into the
+    trial's sections first (the trial is then written beside ``path``)."""
+    from pathlib import Path
+
+    import yaml
+
+    from hail_msgs_py.configio import read_yaml, resolve_config
+    from hail_msgs_py.manifest import write_manifest
+    from hail_supervisor.resolve import resolve_run
+    path = Path(path)
+    if sim or limits:
+        data = read_yaml(resolve_config(trial, 'trials'))
+        data['sim'] = {**data['sim'], **(sim or {})}
+        if limits is not None:
+            data['limits'] = {**data.get('limits', {}), **limits}
+        trial = path.with_name(f'{path.stem}_trial.yaml')
+        trial.write_text(yaml.safe_dump(data))
+    return write_manifest(path, resolve_run(trial, **run))

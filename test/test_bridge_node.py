@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from harness import spin_until, wait_until
+from harness import spin_until, wait_until, write_run_manifest
 from hail_hw_bridge.emulator.launcher import EmulatorProcess
 from hail_msgs_py import records as r
 from hail_msgs_py.ros import RecordPublisher, create_record_subscription
@@ -25,12 +25,17 @@ def emu(tmp_path):
 
 
 def bridge_args(emu, *extra, watchdog_periods=1000):
-    """A 1 s watchdog by default: the test's own pauses (service calls, emulator queries) must
-    not trip it; the lost-sim test uses the bench file's 50 periods."""
+    """A lockstep run of the LWV (7s x 111p) on the emulated bench at a 1 ms I/O period: a 1 s
+    watchdog by default (the test's own pauses, service calls and emulator queries, must not trip
+    it); the lost-sim test uses the bench file's 50 periods."""
+    manifest = write_run_manifest(emu.ready_file.with_name('manifest.json'), bench='emulated',
+                                  timing='lockstep',
+                                  sim={'fidelity': 'averaged', 'averaged_io_period': '1 ms'})
+    result = emu.ready_file.with_name('bridge_result.json')
+    result.unlink(missing_ok=True)
     return [sys.executable, '-m', 'hail_hw_bridge.bridge_node', '--ros-args',
-            '-p', 'bench:=emulated', '-p', f'emulator_endpoints:={emu.ready_file}',
-            '-p', 'lockstep:=true', '-p', 'sim_series:=7', '-p', 'sim_parallel:=111',
-            '-p', f'watchdog_periods:={watchdog_periods}', *extra]
+            '-p', f'manifest:={manifest}', '-p', f'emulator_endpoints:={emu.ready_file}',
+            '-p', f'result_file:={result}', '-p', f'watchdog_periods:={watchdog_periods}', *extra]
 
 
 class Sim:
@@ -54,14 +59,15 @@ class Sim:
                           f'feedback for stamp {stamp}')
 
 
-def exit_info(proc) -> dict:
-    m = proc.wait_for_output(r'^HAIL_BRIDGE_EXIT (.*)$', timeout=15)
-    return json.loads(m.group(1))
+def exit_info(proc, emu) -> dict:
+    """What the bridge wrote to its result file as it ended."""
+    proc.wait_exit(15)
+    return json.loads(emu.ready_file.with_name('bridge_result.json').read_text())
 
 
 def test_loop_and_sigterm_mid_run_leaves_the_load_off(emu, node_process, rclpy_node):
     proc = node_process(bridge_args(emu, '-p', 'auto_start:=true'), name='bridge')
-    proc.wait_for_output(r'^HAIL_BRIDGE_READY', timeout=30)
+    proc.wait_for_output(r'bridge ready', timeout=30)
     assert emu.load_state()[0] is True
     sim = Sim(rclpy_node)
     spin_until(rclpy_node, lambda: sim.pub.subscription_count() > 0, 10, 'bridge subscription')
@@ -77,7 +83,7 @@ def test_loop_and_sigterm_mid_run_leaves_the_load_off(emu, node_process, rclpy_n
     assert fb.temperature_c == pytest.approx(st['temperature_c'], abs=0.05)
     assert float(emu.control('EMUL:TIME?')) == pytest.approx((sim.t_ns - 1_000_000) * 1e-9)
     proc.send_signal(signal.SIGTERM)                     # mid-run, sim still "running"
-    info = exit_info(proc)
+    info = exit_info(proc, emu)
     assert proc.wait_exit(15) == 0
     assert info['why'].startswith('signal') and info['safe_state_problems'] == []
     assert emu.load_state()[:3] == (False, 0.0, 0.0)
@@ -87,13 +93,13 @@ def test_loop_and_sigterm_mid_run_leaves_the_load_off(emu, node_process, rclpy_n
 def test_lost_sim_trips_the_watchdog(emu, node_process, rclpy_node):
     proc = node_process(bridge_args(emu, '-p', 'auto_start:=true', watchdog_periods=50),
                         name='bridge')
-    proc.wait_for_output(r'^HAIL_BRIDGE_READY', timeout=30)
+    proc.wait_for_output(r'bridge ready', timeout=30)
     sim = Sim(rclpy_node)
     spin_until(rclpy_node, lambda: sim.pub.subscription_count() > 0, 10, 'bridge subscription')
     for _ in range(5):
         sim.exchange(111.0)
     # the sim goes silent: 50 periods (50 ms) later the bridge must be in the safe state
-    m = proc.wait_for_output(r'^HAIL_BRIDGE_TRIP (.*)$', timeout=10)
+    m = proc.wait_for_output(r'bridge trip: (.*)$', timeout=10)
     trip = json.loads(m.group(1))
     assert trip['health'] == 'WATCHDOG_TIMER_EXPIRE' and trip['safe_state_problems'] == []
     assert emu.load_state()[0] is False
@@ -101,7 +107,7 @@ def test_lost_sim_trips_the_watchdog(emu, node_process, rclpy_node):
     assert fb.health == r.PackHealth.WATCHDOG_TIMER_EXPIRE and not fb.load_on
     assert math.isfinite(fb.voltage_v)
     proc.send_signal(signal.SIGINT)
-    assert exit_info(proc)['trip']['health'] == 'WATCHDOG_TIMER_EXPIRE'
+    assert exit_info(proc, emu)['trip']['health'] == 'WATCHDOG_TIMER_EXPIRE'
     assert proc.wait_exit(15) == 0
 
 
@@ -138,17 +144,15 @@ def test_lifecycle_services_and_invalid_transition_guard(emu, node_process, rclp
     assert transition(Transition.TRANSITION_ACTIVE_SHUTDOWN) is True
     assert emu.load_state()[0] is False
     proc.send_signal(signal.SIGINT)
-    info = exit_info(proc)
+    info = exit_info(proc, emu)
     assert info['why'] == 'lifecycle shutdown' and info['safe_state_problems'] == []
 
 
 def test_configure_failure_is_reported_and_safe(emu, node_process, tmp_path):
     emu.control('EMUL:FAULT:DROP daq')                   # the DAQ cannot be reached
     proc = node_process(bridge_args(emu, '-p', 'auto_start:=true'), name='bridge')
-    m = proc.wait_for_output(r'^HAIL_BRIDGE_CONFIGURE_FAILED (.*)$', timeout=30)
-    assert 'refused' in json.loads(m.group(1))['error']
-    info = exit_info(proc)
-    assert 'configure failed' in info['why']
+    info = exit_info(proc, emu)
+    assert 'refused' in info['configure_error'] and 'configure failed' in info['why']
     assert proc.wait_exit(15) == 1
     assert emu.load_state()[0] is False
 
@@ -156,7 +160,7 @@ def test_configure_failure_is_reported_and_safe(emu, node_process, tmp_path):
 def test_exception_in_the_demand_path_exits_with_the_load_off(emu, node_process, rclpy_node):
     proc = node_process(bridge_args(emu, '-p', 'auto_start:=true',
                                     '-p', 'test_raise_after_demands:=3'), name='bridge')
-    proc.wait_for_output(r'^HAIL_BRIDGE_READY', timeout=30)
+    proc.wait_for_output(r'bridge ready', timeout=30)
     sim = Sim(rclpy_node)
     spin_until(rclpy_node, lambda: sim.pub.subscription_count() > 0, 10, 'bridge subscription')
     assert emu.load_state()[0] is True
@@ -164,8 +168,21 @@ def test_exception_in_the_demand_path_exits_with_the_load_off(emu, node_process,
         fb = sim.exchange(111.0)
         assert fb.health == r.PackHealth.GOOD and fb.load_on
     sim.pub.publish(r.PackCurrentDemand(sim.t_ns, 111.0))
-    info = exit_info(proc)
+    info = exit_info(proc, emu)
     assert proc.wait_exit(15) == 1
     assert 'RuntimeError: test hook' in info['why'] and info['safe_state_problems'] == []
     assert emu.load_state()[0] is False
     assert emu.control('EMUL:SUPP?').startswith('0,')
+
+
+def test_a_bad_manifest_is_named_and_the_load_never_turns_on(emu, node_process, tmp_path):
+    bad = tmp_path / 'manifest.json'
+    bad.write_text('{"schema_version": 1, "run_id": "x"}')
+    result = tmp_path / 'result.json'
+    proc = node_process([sys.executable, '-m', 'hail_hw_bridge.bridge_node', '--ros-args',
+                         '-p', f'manifest:={bad}', '-p', f'emulator_endpoints:={emu.ready_file}',
+                         '-p', f'result_file:={result}', '-p', 'auto_start:=true'], name='bridge')
+    assert proc.wait_exit(30) == 1
+    info = json.loads(result.read_text())
+    assert 'invalid configuration' in info['configure_error'] and 'timing: missing value' in info['why']
+    assert emu.load_state()[0] is False

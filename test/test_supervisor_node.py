@@ -1,10 +1,8 @@
 """The supervisor as a process: limit events, the shutdown sequence, lost-node detection."""
 
 
-import yaml
-from harness import python_module, spin_until
+from harness import python_module, spin_until, write_run_manifest
 
-from hail_msgs_py.configio import builtin_config_dir
 from hail_msgs_py import contract, convert
 from hail_msgs_py.ros import create_record_subscription
 from hail_supervisor.bag import read_bag
@@ -12,13 +10,10 @@ from hail_supervisor.bag import read_bag
 DEMO = 'uuv_lwv_3kt_demo'
 
 
-def trial_with_limits(tmp_path, **limits):
-    trial = yaml.safe_load((builtin_config_dir('trials') / f'{DEMO}.yaml').read_text())
-    trial['limits'] = limits
-    trial['sim']['fidelity'] = 'averaged'
-    path = tmp_path / 'trial.yaml'
-    path.write_text(yaml.safe_dump(trial))
-    return path
+def trial_with_limits(tmp_path, timing='', duration_s=None, **limits):
+    """A pure run's manifest: the demo trial, averaged, with these limits."""
+    return write_run_manifest(tmp_path / 'manifest.json', DEMO, sim={'fidelity': 'averaged'}, limits=limits,
+                              timing=timing, duration_s=duration_s)
 
 
 def bag_events(bag):
@@ -29,15 +24,15 @@ def bag_events(bag):
     return events
 
 
-def start_pure_trial(node_process, tmp_path, trial, sim_params=()):
+def start_pure_trial(node_process, tmp_path, manifest, sim_params=()):
     bag = tmp_path / 'bag'
-    rec = node_process(python_module('hail_supervisor.recorder_node', '--ros-args', '-p', f'bag_path:={bag}'),
-                       name='recorder')
+    rec = node_process(python_module('hail_supervisor.recorder_node', '--ros-args', '-p', f'bag_path:={bag}',
+                                     '-p', f'manifest:={manifest}'), name='recorder')
     rec.wait_for_output('recording', 30)
-    sup = node_process(python_module('hail_supervisor.supervisor_node', '--ros-args', '-p', f'trial:={trial}',
-                                     '-p', "watch:=['sim']", '-p', "bridge_node:=''"), name='supervisor')
+    sup = node_process(python_module('hail_supervisor.supervisor_node', '--ros-args',
+                                     '-p', f'manifest:={manifest}'), name='supervisor')
     sup.wait_for_output('supervisor.start', 30)
-    args = ['--ros-args', '-p', f'trial:={trial}']
+    args = ['--ros-args', '-p', f'manifest:={manifest}']
     for p in sim_params:
         args += ['-p', p]
     sim = node_process(python_module('hail_sim.sim_node', *args), name='sim')
@@ -61,8 +56,8 @@ def test_soc_limit_runs_the_shutdown_sequence_and_records_the_reason(node_proces
 
 
 def test_sim_finishing_ends_the_trial(node_process, tmp_path):
-    trial = trial_with_limits(tmp_path)
-    bag, rec, sup, sim = start_pure_trial(node_process, tmp_path, trial, ('duration_s:=5.0',))
+    trial = trial_with_limits(tmp_path, duration_s=5.0)
+    bag, rec, sup, sim = start_pure_trial(node_process, tmp_path, trial)
     assert sim.wait_exit(60) == 0
     assert sup.wait_exit(60) == 0 and rec.wait_exit(30) == 0
     kinds = [e.name for e in bag_events(bag)]
@@ -71,9 +66,8 @@ def test_sim_finishing_ends_the_trial(node_process, tmp_path):
 
 def test_operator_safe_stop_fails_the_trial(rclpy_node, node_process, tmp_path):
     from std_srvs.srv import Trigger
-    trial = trial_with_limits(tmp_path)
-    bag, rec, sup, sim = start_pure_trial(node_process, tmp_path, trial, ('timing:=realtime',
-                                                                          'realtime_priority:=0'))
+    trial = trial_with_limits(tmp_path, timing='realtime')
+    bag, rec, sup, sim = start_pure_trial(node_process, tmp_path, trial, ('realtime_priority:=0',))
     sim.wait_for_output('trial uuv_lwv_3kt_demo', 60)
     cli = rclpy_node.create_client(Trigger, contract.SERVICES['safe_stop'].name)
     assert cli.wait_for_service(timeout_sec=20)
@@ -87,11 +81,10 @@ def test_operator_safe_stop_fails_the_trial(rclpy_node, node_process, tmp_path):
 
 
 def test_killed_sim_is_reported_lost_with_the_restart_action(rclpy_node, node_process, tmp_path):
-    trial = trial_with_limits(tmp_path, stale_after='0.5 s', lost_after='1.5 s')
+    trial = trial_with_limits(tmp_path, timing='realtime', stale_after='0.5 s', lost_after='1.5 s')
     events = []
     create_record_subscription(rclpy_node, 'events', lambda rep: events.extend(rep.entries))
-    bag, rec, sup, sim = start_pure_trial(node_process, tmp_path, trial, ('timing:=realtime',
-                                                                          'realtime_priority:=0'))
+    bag, rec, sup, sim = start_pure_trial(node_process, tmp_path, trial, ('realtime_priority:=0',))
     spin_until(rclpy_node, lambda: any(e.name == 'supervisor.start' for e in events), 30, 'supervisor')
     sim.wait_for_output('trial uuv_lwv_3kt_demo', 60)
     states = []

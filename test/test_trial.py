@@ -33,17 +33,21 @@ def children_gone(out: Path):
     return run, all(code is not None for code in run['exit_codes'].values())
 
 
+def started_pids(out: Path, name: str | None = None) -> list[int]:
+    """PIDs the runner started (processes.json), all or those of process ``name``."""
+    path = out / 'processes.json'
+    procs = json.loads(path.read_text()) if path.exists() else []
+    return [p['pid'] for p in procs if name is None or p['name'] == name]
+
+
 def _pids_alive(out: Path) -> list[int]:
     alive = []
-    for log in (out / 'logs').glob('*.log'):
-        for line in log.read_text().splitlines():
-            if line.startswith('{"pid"'):
-                pid = json.loads(line)['pid']
-                try:
-                    os.kill(pid, 0)
-                    alive.append(pid)
-                except ProcessLookupError:
-                    pass
+    for pid in started_pids(out):
+        try:
+            os.kill(pid, 0)
+            alive.append(pid)
+        except ProcessLookupError:
+            pass
     return alive
 
 
@@ -54,9 +58,12 @@ def test_lockstep_trial_writes_bag_and_report(node_process, tmp_path):
     run, gone = children_gone(out)
     assert gone and run['outcome'] == 'complete' and 'mission duration reached' in run['reason']
     assert not _pids_alive(out)
-    custom = bag_custom_data(out / 'bag')
-    assert yaml.safe_load(custom['hail.run'])['timing'] == 'lockstep'
-    assert yaml.safe_load(custom['hail.vehicle'])['pack']['m_parallel'] == 111
+    # the bag carries the run manifest, the same as the run directory's
+    from hail_msgs_py.manifest import load_manifest, manifest_from_json
+    carried = manifest_from_json(bag_custom_data(out / 'bag')['hail.manifest'])
+    assert carried == load_manifest(out)
+    assert carried.timing.timing == 'lockstep' and carried.sim_pack.parallel == 111
+    assert carried.test_pack.series == 5 and carried.timing.io_period_ns == 10_000_000
     report = json.loads((out / 'report' / 'report.json').read_text())
     assert report['unanswered_demands'] == 0
     # every message the sim and the bridge published is in the bag, topic by topic
@@ -81,8 +88,10 @@ def test_lockstep_trial_writes_bag_and_report(node_process, tmp_path):
             '/hail/supervisor/events', '/clock'} <= topics
     for node in ('sim', 'bridge', 'supervisor', 'recorder'):
         assert (out / 'params' / f'{node}.yaml').exists()
-    # the bridge counts its watchdog in the sim's I/O periods: the averaged plant's 10 ms here
+    # the bridge counts its watchdog in the sim's I/O periods (the manifest's): the averaged
+    # plant's 10 ms here
     assert '"io_period_s": 0.01' in (out / 'logs' / 'bridge.log').read_text()
+    assert run['bridge']['demands'] >= 2000 and run['sim']['periods'] == 2000
 
 
 def _emulator_control(out: Path, command: str) -> None:
@@ -147,8 +156,8 @@ def test_killed_sim_is_restarted_from_its_snapshot_and_the_trial_completes(node_
                          '--fidelity', 'averaged', '--no-progress', '--bench', 'none', '--timing', 'realtime',
                          '--duration', '12', '--snapshot-period', '1'], name='hail-trial')
     wait_until(lambda: len(list((out / 'snapshots').glob('snapshot_*.npz'))) >= 4, 60, 'four snapshots')
-    sim_pid = json.loads(wait_until(lambda: [ln for ln in proc.lines if '"sim_pid"' in ln], 5, 'pid')[0])
-    os.kill(sim_pid['sim_pid'], signal.SIGKILL)
+    sim_pid = wait_until(lambda: started_pids(out, 'sim'), 5, 'pid')[0]
+    os.kill(sim_pid, signal.SIGKILL)
     assert proc.wait_exit(120) == 0, proc.output_tail()
     run = json.loads((out / 'run.json').read_text())
     assert run['outcome'] == 'complete' and run['restarts'] == 1
@@ -167,12 +176,7 @@ def test_lost_bridge_fails_the_trial_without_hanging(node_process, tmp_path):
     out = tmp_path / 'run'
     proc = hail_trial(node_process, out, '--bench', 'emulated', '--duration', '120')
     wait_until(lambda: sim_started(out), 120, 'the sim to start')
-    m = wait_until(lambda: [ln for ln in (out / 'logs' / 'bridge.log').read_text().splitlines()
-                            if ln.startswith('HAIL_BRIDGE_READY')], 60, 'the bridge')
-    assert m
-    import subprocess
-    pid = int(subprocess.run(['pgrep', '-f', f'params-file {out}/params/bridge.yaml'], capture_output=True,
-                             text=True).stdout.split()[0])
+    pid = started_pids(out, 'bridge')[0]  # active: the sim starts only after the bridge is
     os.kill(pid, signal.SIGKILL)  # a crash: no exit path runs (a real bench relies on its hardware trip)
     assert proc.wait_exit(120) == 3, proc.output_tail()
     run, gone = children_gone(out)

@@ -1,16 +1,21 @@
 """hail_bridge: the hardware bridge as a ROS 2 lifecycle node (a thin adapter over BridgeCore).
 
-    ros2 run hail_hw_bridge bridge --ros-args -p bench:=emulated -p trial:=uuv_lwv_3kt_demo \\
-        -p emulator_endpoints:=/tmp/bench.json -p auto_start:=true
-    python -m hail_hw_bridge.bridge_node --ros-args --params-file bridge.yaml
+    ros2 run hail_hw_bridge bridge --ros-args -p manifest:=<run>/manifest.json \\
+        -p emulator_endpoints:=<run>/bench.json -p auto_start:=true
+    python -m hail_hw_bridge.bridge_node --ros-args --params-file <run>/params/bridge.yaml
+
+Everything about the run comes from the run manifest (hail_msgs_py.manifest): the bench it drives
+(validated when the manifest was resolved), the simulated and the test pack (the scaling), the
+exact I/O period (the watchdog counts it) and whether the bench runs in lockstep.
 
 Lifecycle: configure opens the instruments, drives them to zero, writes and reads back the
 limits; activate turns the load input (and the supply) on; deactivate, cleanup, shutdown and
 error go to the safe state. Subscribes to /hail/sim/pack_current_demand and answers each demand
 on /hail/bridge/pack_feedback (same stamp); publishes the raw test pack, the temperature, the
 independent logger and /diagnostics. Whatever way it exits (exception, SIGINT, SIGTERM, a lost
-sim through the command watchdog) the instruments are left off; the last line it prints is
-``HAIL_BRIDGE_EXIT {json}``.
+sim through the command watchdog) the instruments are left off, and the outcome (why it ended,
+safe-state problems, demands, messages published, a trip, a configure error) is written to
+``result_file`` (JSON, atomically). Readiness is the lifecycle state (``/hail_bridge/get_state``).
 """
 
 from __future__ import annotations
@@ -23,28 +28,29 @@ import traceback
 
 from hail_msgs_py import contract
 from hail_msgs_py import records as r
-from hail_msgs_py.ros import RecordPublisher, init, parse_node_args, shutdown_exceptions
+from hail_msgs_py.manifest import load_manifest, write_json_atomic
+from hail_msgs_py.ros import (Param, RecordPublisher, declare_parameters, init, parse_node_args,
+                              shutdown_exceptions)
 
 from .cdr import encode_feedback
 
-PARAMETERS = {
-    'bench': 'bench name (config/benches) or YAML path (default: emulated)',
-    'emulator_endpoints': "hail-bench --ready-file JSON, for 'emulator:' resources ('' = none)",
-    'trial': 'trial name/path: the simulated pack n x m is read from its vehicle ("" = use '
-             'sim_series/sim_parallel)',
-    'fidelity': "the sim's fidelity, for the trial's I/O period (\"\" = the trial's own)",
-    'sim_series': 'cells in series in the simulated pack (default 7)',
-    'sim_parallel': 'strings in parallel in the simulated pack (default 111)',
-    'lockstep': 'send the sim time to the emulator before each exchange (default false)',
-    'auto_start': 'configure and activate at start (default false: use the lifecycle services)',
-    'telemetry_rate_hz': 'test pack and temperature rate in sim time (default 50)',
-    'first_command_timeout_s': 'after activation, seconds to wait for the first demand (30)',
-    'watchdog_periods': "I/O periods without a demand before the safe state (0 = the bench file's)",
-    'realtime_priority': 'SCHED_FIFO priority for the demand thread, 0 = do not ask (default 0)',
-    'restore_from': 'snapshot (.npz) holding a bridge state: continue from it at activation, the '
-                    'emulator included ("" = fresh start)',
-    'test_raise_after_demands': 'tests only: raise in the demand path after N demands (0 = off)',
-}
+PARAMETERS = (
+    Param('manifest', '', 'the run manifest (manifest.json of a run directory; required)'),
+    Param('emulator_endpoints', '', "hail-bench --ready-file JSON, for 'emulator:' resources ('' = none)"),
+    Param('auto_start', False, 'configure and activate at start (false: use the lifecycle services)'),
+    Param('telemetry_rate_hz', float(contract.TELEMETRY_RATE_HZ),
+          'test pack and temperature rate in sim time', 'Hz', min=0.001),
+    Param('first_command_timeout_s', 30.0, 'after activation, time to wait for the first demand', 's',
+          min=0.0),
+    Param('watchdog_periods', 0, "I/O periods without a demand before the safe state (0 = the bench file's)",
+          min=0),
+    Param('realtime_priority', 0, 'SCHED_FIFO priority for the demand thread, 0 = do not ask', min=0, max=99),
+    Param('restore_from', '', 'snapshot (.npz) holding a bridge state: continue from it at activation, the '
+          'emulator included ("" = fresh start)'),
+    Param('result_file', '', 'JSON file written on exit: why, safe-state problems, counts ("" = none)'),
+    Param('test_raise_after_demands', 0, 'tests only: raise in the demand path after N demands (0 = off)',
+          min=0),
+)
 
 
 def _health(v: int) -> r.PackHealth:
@@ -84,13 +90,19 @@ class BridgeNode:
 
         self.node = node = _Node(contract.BRIDGE_NODE)
         self._guard_change_state()
-        self.p = {k: node.declare_parameter(k, v).value for k, v in (
-            ('bench', 'emulated'), ('emulator_endpoints', ''), ('trial', ''), ('fidelity', ''),
-            ('sim_series', 7), ('sim_parallel', 111), ('lockstep', False),
-            ('auto_start', False), ('telemetry_rate_hz', contract.TELEMETRY_RATE_HZ),
-            ('first_command_timeout_s', 30.0), ('watchdog_periods', 0), ('realtime_priority', 0),
-            ('restore_from', ''), ('test_raise_after_demands', 0))}
+        self.p = declare_parameters(node, PARAMETERS)
+        self.manifest, self.manifest_error = None, ''  # main() ends the process on an error
+        try:
+            if not self.p['manifest']:
+                raise ValueError('parameter manifest is required (a run directory\'s manifest.json)')
+            self.manifest = load_manifest(self.p['manifest'])
+            if self.manifest.bench is None:
+                raise ValueError(f'{self.p["manifest"]} is a pure run: it has no bench for a bridge')
+        except ValueError as exc:
+            self.manifest, self.manifest_error = None, str(exc)
+        self.lockstep = self.manifest is not None and self.manifest.timing.timing == 'lockstep'
         self.log = node.get_logger()
+        self.configure_error = ''  # why configure failed, for the result file
         self.core = None
         self.bench = None
         self.pub = {k: RecordPublisher(node, k) for k in (
@@ -134,45 +146,34 @@ class BridgeNode:
         srv.callback = guarded
 
     # ------------------------------------------------------------------ transitions
-    def _trial_pack(self):
-        """(PackScaling, I/O period or None) from the trial, or from sim_series/sim_parallel."""
-        from .core.scaling import PackScaling
-
-        n, m = int(self.p['sim_series']), int(self.p['sim_parallel'])
-        io_period = None
-        if self.p['trial']:
-            from hail_sim.config import load_trial
-            trial = load_trial(self.p['trial'])
-            n, m = trial.vehicle.pack.n_series, trial.vehicle.pack.m_parallel
-            # the sim's I/O period: the averaged plant may run a longer one (the watchdog counts it)
-            io_period = float(trial.io_period(self.p['fidelity'] or None))
-        return PackScaling(n, m, self.bench.test_series, self.bench.test_parallel), io_period
-
     def on_configure(self):
-        from .config import load_bench, read_endpoints
+        from .config import bench_from_dict, read_endpoints
         from .core.bridge_core import BridgeCore, CoreSettings
         from .core.build import build_instruments
+        from .core.scaling import PackScaling
 
+        m = self.manifest
         try:
-            self.bench = load_bench(self.p['bench'])
+            self.bench = bench_from_dict(m.bench.config, f'{self.p["manifest"]}: bench')
             endpoints = read_endpoints(self.p['emulator_endpoints'])
-            scaling, io_period = self._trial_pack()
-            settings = CoreSettings.from_bench(self.bench, lockstep=bool(self.p['lockstep']),
-                                               io_period_s=io_period)
+            scaling = PackScaling(m.sim_pack.series, m.sim_pack.parallel, m.test_pack.series,
+                                  m.test_pack.parallel)
+            settings = CoreSettings.from_bench(self.bench, lockstep=self.lockstep,
+                                               io_period_s=m.timing.io_period_s)
             settings.first_command_timeout_s = float(self.p['first_command_timeout_s'])
             if int(self.p['watchdog_periods']) > 0:
                 settings.watchdog_periods = int(self.p['watchdog_periods'])
-            inst = build_instruments(self.bench, endpoints, lockstep=bool(self.p['lockstep']))
+            inst = build_instruments(self.bench, endpoints, lockstep=self.lockstep)
             self.core = BridgeCore(settings, scaling, inst)
             self.core.configure()
         except Exception as exc:  # noqa: BLE001 - any failure: instruments off, FAILURE
+            self.configure_error = str(exc)
             self.log.error(f'configure failed: {exc}')
-            self._emit('HAIL_BRIDGE_CONFIGURE_FAILED', {'error': str(exc)})
             if self.core is not None:
                 self.core.shutdown()
                 self.core = None
             return self.TCR.FAILURE
-        self._emit('HAIL_BRIDGE_CONFIGURED', {'idn': self.core.idn, 'readback':
+        self._record('configured', {'idn': self.core.idn, 'readback':
                                               self.core.readback,
                                               'scaling': vars(self.core.scaling),
                                               'io_period_s': self.core.s.io_period_s,
@@ -192,7 +193,8 @@ class BridgeNode:
                 problems = self.core.safe_state()
                 self.core.state = 'inactive'
                 self.log.error(f'restore from {self.p["restore_from"]} failed: {exc}')
-                self._emit('HAIL_BRIDGE_RESTORE_FAILED', {'snapshot': self.p['restore_from'],
+                self.configure_error = f'restore from {self.p["restore_from"]} failed: {exc}'
+                self._record('restore failed', {'snapshot': self.p['restore_from'],
                                                           'error': str(exc),
                                                           'safe_state_problems': problems})
                 return self.TCR.FAILURE
@@ -215,7 +217,7 @@ class BridgeNode:
                        n.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, self._on_diagnostics)]
         if self.bench.logger is not None:
             self.timers.append(n.create_timer(self.bench.logger.period_s, self._on_logger))
-        self._emit('HAIL_BRIDGE_READY', {'state': self.core.state,
+        self._record('ready', {'state': self.core.state,
                                          'realtime': self.pump.realtime,
                                          'restored_from': self.restored_from})
         return self.TCR.SUCCESS
@@ -242,20 +244,16 @@ class BridgeNode:
         st = read_json_member(arrays, 'bridge_state')
         if st is None:
             raise ValueError(f'{path} holds no bridge state (taken without a lockstep bridge)')
-        if self.p['trial'] and meta.get('trial') not in (None, self._trial_name()):
+        if meta.get('trial') not in (None, self.manifest.trial.name):
             raise ValueError(f'{path} is a snapshot of trial {meta.get("trial")!r}, '
-                             f'this bridge runs {self._trial_name()!r}')
+                             f'this bridge runs {self.manifest.trial.name!r}')
         self.core.set_state(st['core'])
         self.n_demands = int(st['node']['n_demands'])
         self._next_telemetry = int(st['node']['next_telemetry_ns'])
         self.restored_from = str(path)
-        self._emit('HAIL_BRIDGE_RESTORED', {'snapshot': str(path), 'step_index': meta['step_index'],
+        self._record('restored', {'snapshot': str(path), 'step_index': meta['step_index'],
                                             'sim_time_s': meta['sim_time_s'],
                                             'last_stamp_ns': self.core._last_stamp})
-
-    def _trial_name(self) -> str:
-        from hail_sim.config import load_trial
-        return load_trial(self.p['trial']).trial.name
 
     def _stop_loop(self) -> None:
         for t in self.timers:
@@ -363,14 +361,15 @@ class BridgeNode:
         self._trip_reported = True
         t = self.core.trip
         self.log.error(f'TRIP {t.name}: {t.reason}')
-        self._emit('HAIL_BRIDGE_TRIP', {'health': t.name, 'reason': t.reason,
-                                        'safe_state_problems': t.safe_state_problems})
+        self._record('trip', {'health': t.name, 'reason': t.reason,
+                              'safe_state_problems': t.safe_state_problems})
         self.pub['diagnostics'].publish(self._diagnostics())
 
     # ------------------------------------------------------------------ exit
-    @staticmethod
-    def _emit(tag: str, data: dict) -> None:
-        print(f'{tag} {json.dumps(data, default=str)}', flush=True)
+    def _record(self, what: str, data: dict) -> None:
+        """A log line for people and the run's logs (the runner reads the lifecycle state and the
+        result file, never this)."""
+        self.log.info(f'bridge {what}: {json.dumps(data, default=str)}')
 
     def exit_safe(self, why: str) -> dict:
         """Safe state and close; idempotent, never raises."""
@@ -386,7 +385,8 @@ class BridgeNode:
                 problems = self.core.shutdown()
             except Exception as exc:  # noqa: BLE001
                 problems = [f'shutdown: {exc}']
-        self.exit_info = {'why': why, 'safe_state_problems': problems, 'demands': self.n_demands,
+        self.exit_info = {'why': why, 'configure_error': self.configure_error,
+                          'safe_state_problems': problems, 'demands': self.n_demands,
                           'published': {p.spec.name: p.count for k, p in self.pub.items()
                                         if k != 'diagnostics'},
                           'trip': (None if self.core is None or self.core.trip is None
@@ -396,7 +396,7 @@ class BridgeNode:
 
 
 def main(argv=None) -> int:
-    _, full = parse_node_args('bridge', __doc__, PARAMETERS, argv)
+    _, full = parse_node_args('bridge', __doc__.split('\n')[0], PARAMETERS, argv)
     rclpy = init(full)
     from rclpy.executors import SingleThreadedExecutor
 
@@ -405,6 +405,9 @@ def main(argv=None) -> int:
     why = 'spin returned'
     try:
         bridge = BridgeNode()
+        if bridge.manifest is None:
+            bridge.configure_error = bridge.manifest_error
+            raise RuntimeError(bridge.manifest_error)
         executor = SingleThreadedExecutor()
         executor.add_node(bridge.node)
         if bridge.p['auto_start']:
@@ -425,7 +428,9 @@ def main(argv=None) -> int:
         rc = 1
     finally:
         info = bridge.exit_safe(why) if bridge is not None else {'why': why}
-        BridgeNode._emit('HAIL_BRIDGE_EXIT', info)
+        print(f'bridge exit: {json.dumps(info, default=str)}', flush=True)
+        if bridge is not None and bridge.p['result_file']:
+            write_json_atomic(bridge.p['result_file'], info)
         try:
             if bridge is not None:
                 bridge.node.destroy_node()

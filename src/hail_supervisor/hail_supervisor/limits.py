@@ -63,6 +63,12 @@ class LimitsConfig(BaseModel):
             raise ValueError('limits.soc_stop must be below limits.soc_start')
 
 
+def limits_of(manifest) -> LimitsConfig:
+    """The LimitsConfig of a run manifest (its values are SI numbers, as resolved)."""
+    return LimitsConfig.model_validate({**manifest.limit_values(), 'actions': manifest.actions},
+                                       context={'si': True})
+
+
 @dataclass(frozen=True)
 class LimitEvent:
     kind: str  # soc, soc_start, cell_voltage, temperature, temperature_warn, bridge_trip, stale_*, lost_*

@@ -252,8 +252,11 @@ def add_arguments(sub) -> None:
 
 def main(argv=None) -> int:
     """`ros2 run hail_supervisor monitor [options]`: the same as `hail monitor [options]`."""
-    from .cli import main as hail_main
-    return hail_main(['monitor', *(sys.argv[1:] if argv is None else argv)])
+    import argparse
+    t0 = time.monotonic()
+    ap = argparse.ArgumentParser(prog='monitor', description='live view of a running HAIL trial')
+    add_arguments(ap.add_subparsers(dest='cmd', required=True))
+    return run_monitor(ap.parse_args(['monitor', *(sys.argv[1:] if argv is None else argv)]), t0)
 
 
 if __name__ == '__main__':

@@ -1,6 +1,6 @@
 """hail_recorder: records the HAIL topics into a crash-tolerant rosbag2 MCAP bag.
 
-    ros2 run hail_supervisor recorder --ros-args -p bag_path:=out/trial_bag
+    ros2 run hail_supervisor recorder --ros-args -p bag_path:=out/trial_bag -p manifest:=<run>/manifest.json
     python -m hail_supervisor.recorder_node --ros-args -p bag_path:=out/bag -p segment_s:=5.0
 
 Subscribes with the contract's QoS (raw CDR; only the pack state's stamp is decoded) to every
@@ -8,7 +8,9 @@ contract topic (or the keys in `topics`), stamps each message with the node cloc
 use_sim_time), and writes segments that close every `segment_s` seconds (see bag.py): a kill
 loses at most the open segment. Counts per topic go to /diagnostics once a second, and the
 newest recorded pack-state stamp to /hail/recorder/progress every 20 ms (a lockstep sim waits for
-it rather than outrun a starved recorder). The /hail/recorder/close service (the last step of
+it rather than outrun a starved recorder). The run manifest goes into the bag's metadata
+(`hail.manifest`), so a bag carries its own description. It is ready once its first diagnostics
+status (`hail_recorder: bag`, state recording) is out. The /hail/recorder/close service (the last step of
 the supervisor's shutdown sequence) closes the bag and ends the process, as SIGINT/SIGTERM do.
 """
 
@@ -23,18 +25,23 @@ import yaml
 from hail_hw_bridge.cdr import decode_battery_loop
 from hail_msgs_py import contract, convert
 from hail_msgs_py import records as r
-from hail_msgs_py.ros import RecordPublisher, init, parse_node_args, qos_profile, shutdown_exceptions
+from hail_msgs_py.manifest import load_manifest
+from hail_msgs_py.ros import (Param, RecordPublisher, declare_parameters, init, parse_node_args, qos_profile,
+                              shutdown_exceptions)
 
 from .bag import SegmentedBagWriter
 
 PROGRESS_PERIOD_S = 0.02
 
-PARAMETERS = {
-    'bag_path': 'output bag directory, must not exist (required)',
-    'segment_s': 'seconds between segment closes = the crash-loss bound (default 10.0)',
-    'topics': "contract topic keys to record (default: all but the recorder's own)",
-    'custom_data_file': 'YAML mapping stored in the bag metadata (trial config, model parameters)',
-}
+_OWN = [k for k, t in contract.TOPICS.items() if t.publisher == contract.RECORDER_NODE]
+PARAMETERS = (
+    Param('bag_path', '', 'output bag directory, must not exist (required)'),
+    Param('segment_s', 10.0, 'time between segment closes = the crash-loss bound', 's', min=0.1),
+    Param('topics', [k for k in contract.TOPICS if k not in _OWN],
+          "contract topic keys to record (default: all but the recorder's own)"),
+    Param('manifest', '', 'the run manifest, stored in the bag metadata as hail.manifest ("" = none)'),
+    Param('custom_data_file', '', 'YAML mapping stored in the bag metadata besides the manifest ("" = none)'),
+)
 
 
 def software_version() -> str:
@@ -61,11 +68,8 @@ def main(argv=None) -> int:
     from rclpy.node import Node
 
     node = Node(contract.RECORDER_NODE)
-    bag_path = node.declare_parameter('bag_path', '').value
-    segment_s = node.declare_parameter('segment_s', 10.0).value
-    own = [k for k, t in contract.TOPICS.items() if t.publisher == contract.RECORDER_NODE]
-    keys = list(node.declare_parameter('topics', [k for k in contract.TOPICS if k not in own]).value)
-    custom_file = node.declare_parameter('custom_data_file', '').value
+    p = declare_parameters(node, PARAMETERS)
+    bag_path, segment_s, keys = p['bag_path'], p['segment_s'], list(p['topics'])
     log = node.get_logger()
     writer = None
     try:
@@ -76,7 +80,9 @@ def main(argv=None) -> int:
             raise ValueError(f'unknown topic keys in parameter topics: {unknown}')
         custom = {'hail.software_version': software_version(),
                   'hail.recorded_topics': ','.join(contract.TOPICS[k].name for k in keys)}
-        custom.update(load_custom_data(custom_file))
+        if p['manifest']:  # validated: a bag never carries a manifest that does not load
+            custom['hail.manifest'] = load_manifest(p['manifest']).model_dump_json()
+        custom.update(load_custom_data(p['custom_data_file']))
         writer = SegmentedBagWriter(bag_path, segment_s=segment_s, custom_data=custom)
     except (ValueError, OSError) as e:
         log.fatal(f'recorder not started: {e}')
@@ -131,6 +137,7 @@ def main(argv=None) -> int:
         diag.publish(r.DiagnosticsReport(clock.now().nanoseconds, (entry,)))
 
     node.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, publish_diagnostics)
+    publish_diagnostics()  # at once: it tells the trial runner the bag is open (transient local)
     closing = []
 
     def on_close(req, resp):

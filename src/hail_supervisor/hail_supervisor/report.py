@@ -7,7 +7,9 @@ Compares, as the seed's tables 4.4-4.7, the energy of the trial three ways:
   period, paired by stamp;
 - logger: the independent 2 s logger (the seed's external DAQ) on the test pack, V x I scaled to
   the simulated pack, each sample held over its own interval (midpoints, clipped to the run);
-- Sim: a pure simulation of the same trial and duration on the plant's own pack model, run now.
+- Sim: a pure simulation of the same trial and duration on the plant's own pack model, run now
+  from the run manifest recorded in the bag (the test pack, the I/O period and the resolved
+  configuration all come from it: nothing is re-read from the trial's files).
 And, as table 3.3, the charge withdrawn from one string (the test pack's scale). Plus plots of
 voltage, current and power (HAIL vs logger vs Sim, full run and a startup close-up, as figures
 4.5-4.15), the timing summary and the supervisor's events, as Markdown, CSV and PNG.
@@ -22,9 +24,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from hail_msgs_py import contract, convert
+from hail_msgs_py.configio import ConfigError
+from hail_msgs_py.manifest import MANIFEST_FILE, RunManifest, load_manifest, manifest_from_json
 
 from .bag import bag_custom_data, read_bag
 
@@ -106,24 +109,45 @@ def message_counts(bag: Path, run_json: dict) -> list[dict]:
     return rows
 
 
-def pure_simulation(trial_path: str, fidelity: str, duration_s: float) -> dict:
+def run_manifest(run_dir: Path) -> RunManifest:
+    """The run's manifest: the one in the bag (it travels with the data), else the run directory's."""
+    custom = bag_custom_data(run_dir / 'bag')
+    if 'hail.manifest' in custom:
+        return manifest_from_json(custom['hail.manifest'], f'{run_dir / "bag"}: hail.manifest')
+    if (run_dir / MANIFEST_FILE).exists():
+        return load_manifest(run_dir / MANIFEST_FILE)
+    raise ConfigError(f'{run_dir}: no run manifest in the bag or the run directory')
+
+
+def pure_simulation(manifest: RunManifest, duration_s: float) -> dict:
     """The Sim column: the same trial on the plant's own pack, per I/O period."""
-    from hail_sim import uuv_kernel as K
-    from hail_sim.config import load_trial
+    from hail_sim.config import trial_from_resolved
     from hail_sim.plant import Plant
     from hail_sim.sim_loop import SimLoop
-    loop = SimLoop(Plant(load_trial(trial_path), fidelity), hail=False, duration_s=duration_s)
+    rt = trial_from_resolved(manifest.resolved.model_dump(), manifest.trial.source)
+    loop = SimLoop(Plant(rt, manifest.timing.fidelity), hail=False, duration_s=duration_s)
+    col = loop.plant.kernel.COL
     t, v, i = [], [], []
     while True:
         data = loop.advance(1000)
         if data is None:
             break
-        t.append(data[:, K.COL['t']].copy())
-        v.append(data[:, K.COL['v_bat']].copy())
-        i.append(data[:, K.COL['i_bat']].copy())
+        t.append(data[:, col['t']].copy())
+        v.append(data[:, col['v_bat']].copy())
+        i.append(data[:, col['i_bat']].copy())
     e = loop.energies()
     return {'t': np.concatenate(t), 'v': np.concatenate(v), 'i': np.concatenate(i),
             'energy_j': e['battery_j'], 'charge_c': e['charge_c'], 'period_s': loop.period_ns * 1e-9}
+
+
+def _run_info(m: RunManifest) -> dict:
+    """What the report's header says about the run."""
+    emu = m.emulator
+    return {'bench': m.bench.name if m.bench else 'none', 'timing': m.timing.timing,
+            'imperfections': emu.imperfections if emu else None, 'fidelity': m.timing.fidelity,
+            'test_pack': (f'{m.test_pack.series}s x {m.test_pack.parallel}p {m.test_pack.cell}'
+                          if m.test_pack else None),
+            'sim_pack': f'{m.sim_pack.series}s x {m.sim_pack.parallel}p {m.sim_pack.cell}'}
 
 
 def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
@@ -131,23 +155,22 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
     bag = run_dir / 'bag'
     out = Path(out) if out else run_dir / 'report'
     out.mkdir(parents=True, exist_ok=True)
-    custom = bag_custom_data(bag)
-    run = yaml.safe_load(custom['hail.run'])
-    vehicle = yaml.safe_load(custom['hail.vehicle'])
+    manifest = run_manifest(run_dir)
+    run = _run_info(manifest)
     run_json = json.loads((run_dir / 'run.json').read_text()) if (run_dir / 'run.json').exists() else {}
-    n_sim, m_sim = vehicle['pack']['n_series'], vehicle['pack']['m_parallel']
+    n_sim, m_sim = manifest.sim_pack.series, manifest.sim_pack.parallel
     s = load_bag_series(bag)
     t = s['t']
-    period = float(np.median(np.diff(t))) if len(t) > 1 else float('nan')
+    period = manifest.timing.io_period_s
     sim_time = float(t[-1] + period) if len(t) else 0.0
     if not len(t) and len(s['sim_pack']):  # a pure run: no loop exchanges, the sim's telemetry
         sim_time = float(s['sim_pack'][-1, 0] * 1e-9)
     rows, charge_rows = [], []
     hail_j = float(np.sum(s['v_hail'] * s['i_demand']) * period) if len(t) else math.nan
-    sim = pure_simulation(run['trial_path'], run['fidelity'], sim_time) if sim_time > 0 else None
+    sim = pure_simulation(manifest, sim_time) if sim_time > 0 else None
     log = s['logger']
-    bench_series = 5
-    test_scale = n_sim * m_sim / bench_series  # power scale test pack -> simulated pack (eq. 2.1/2.2)
+    test_scale = manifest.test_scale  # power scale test pack -> simulated pack (eq. 2.1/2.2)
+    test_series = manifest.test_pack.series if manifest.test_pack else n_sim
     logger_j = logger_c = math.nan
     if len(log) >= 2:
         # each logged sample stands for its own interval (a DAQ log), clipped to the run
@@ -159,7 +182,7 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
     e_sim = sim['energy_j'] if sim else math.nan
     wh = 1 / 3600.0
     rows.append({
-        'trial': run_json.get('trial', run.get('trial_path', '')), 'timing': run.get('timing'),
+        'trial': manifest.trial.name, 'timing': run.get('timing'),
         'imperfections': run.get('imperfections'), 'sim_time_s': round(sim_time, 3),
         'E_HAIL_Wh': hail_j * wh, 'E_logger_Wh': logger_j * wh, 'E_Sim_Wh': e_sim * wh,
         'err_HAIL_vs_Sim_pct': _err(hail_j, e_sim), 'err_logger_vs_Sim_pct': _err(logger_j, e_sim),
@@ -180,7 +203,7 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
             w = csv.DictWriter(f, fieldnames=list(table[0]))
             w.writeheader()
             w.writerows(table)
-    plots = _plots(out, s, sim, test_scale, n_sim / bench_series, m_sim)
+    plots = _plots(out, s, sim, test_scale, n_sim / test_series, m_sim)
     published = run_json.get('sim', {}).get('periods')
     counts = message_counts(bag, run_json)
     md = _markdown(rows[0], charge_rows[0], s, run, run_json, plots, period, published, counts)
@@ -246,8 +269,9 @@ def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[
              f"Outcome: **{run_json.get('outcome', 'unknown')}** ({run_json.get('reason', '')}). "
              f"Bench: {run.get('bench')}, timing: {run.get('timing')}, imperfections: "
              f"{run.get('imperfections')}, fidelity: {run.get('fidelity')}, "
-             f"I/O period {period * 1e3:.3g} ms, "
-             f"sim time {e['sim_time_s']:.1f} s, restarts: {run_json.get('restarts', 0)}.", '',
+             f"I/O period {period * 1e3:.6g} ms, "
+             f"sim time {e['sim_time_s']:.1f} s, restarts: {run_json.get('restarts', 0)}. "
+             f"Simulated pack {run.get('sim_pack')}, test pack {run.get('test_pack')}.", '',
              '## Energy (as seed tables 4.4-4.7)', '',
              '| trial | HAIL [Wh] | logger [Wh] | Sim [Wh] | HAIL vs Sim [%] | logger vs Sim [%] '
              '| HAIL vs logger [%] |',

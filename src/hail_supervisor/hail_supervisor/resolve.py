@@ -15,6 +15,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from hail_hw_bridge.config import load_bench
 from hail_msgs_py.configio import ConfigError, format_validation_error, resolve_config
 from hail_msgs_py.manifest import (
     BenchSpec,
@@ -27,6 +28,8 @@ from hail_msgs_py.manifest import (
 )
 from hail_msgs_py.snapshot import config_hash
 from hail_msgs_py.units import unit_of
+from hail_sim.battery import load_cell_parameters
+from hail_sim.config import load_trial
 
 from .limits import LimitsConfig
 
@@ -74,11 +77,8 @@ def resolve_run(trial: str | Path, *, bench: str = 'none', timing: str = '', fid
                 duration_s: float | None = None, imperfections: str = 'ideal', latency_s: float = 0.0,
                 seed: int = 1, snapshot_period_s: float = 0.0, overrun_policy: str = 'trip',
                 run_id: str | None = None) -> RunManifest:
-    """Resolve a run. ``bench``: 'none' (pure), 'emulated' or a bench name/path."""
-    from hail_hw_bridge.config import load_bench
-    from hail_sim.battery import load_cell_parameters
-    from hail_sim.config import load_trial
-
+    """Resolve a run. ``bench``: 'none' (pure), 'emulated' or a bench name/path;
+    ``snapshot_period_s`` 0: about 20 snapshots over the run, at least 1 sim second apart."""
     rt = load_trial(trial, {'fidelity': fidelity} if fidelity else None)
     source = str(Path(rt.source).resolve())
     fid = rt.fidelity
@@ -119,6 +119,8 @@ def resolve_run(trial: str | Path, *, bench: str = 'none', timing: str = '', fid
     n_periods = int(round(duration / (n_sub * rt.step())))  # as the sim loop counts them
     if n_periods < 1:
         raise ConfigError(f'--duration {duration:g} s is shorter than one I/O period')
+    # periodic snapshots: about 20 over the run unless asked (at most one a sim second)
+    snapshot_period_s = float(snapshot_period_s or max(duration / 20.0, 1.0))
     t = TimingSpec(mode='pure' if pure else 'hail', timing=timing, fidelity=fid, plant_step_ns=h_ns,
                    steps_per_period=n_sub, io_period_ns=h_ns * n_sub, duration_s=duration,
                    n_periods=n_periods, snapshot_period_s=snapshot_period_s, overrun_policy=overrun_policy)
@@ -133,9 +135,3 @@ def resolve_run(trial: str | Path, *, bench: str = 'none', timing: str = '', fid
         test_pack=test_pack, bench=bench_spec, emulator=emulator, limits=limits,
         actions={k: v.value for k, v in limits_cfg.actions},
         software=software_versions(), resolved=rt.dump())
-
-
-def limits_of(manifest: RunManifest) -> LimitsConfig:
-    """The supervisor's LimitsConfig from a manifest (SI values, as resolved)."""
-    return LimitsConfig.model_validate({**manifest.limit_values(), 'actions': manifest.actions},
-                                       context={'si': True})

@@ -1,10 +1,11 @@
 """hail_supervisor node: enforces the trial's limits and runs the shutdown sequence.
 
-    ros2 run hail_supervisor supervisor --ros-args -p trial:=uuv_lwv_3kt_demo
-    python -m hail_supervisor.supervisor_node --ros-args -p trial:=my_trial.yaml -p watch:="['sim']"
+    ros2 run hail_supervisor supervisor --ros-args -p manifest:=<run>/manifest.json
+    python -m hail_supervisor.supervisor_node --ros-args --params-file <run>/params/supervisor.yaml
 
-Checks (hail_supervisor.limits, configured by the trial's `limits` section): SOC window, test-pack
-cell voltage, temperature, bridge trips, stale data and lost nodes; every event goes to
+Checks (hail_supervisor.limits, with the limits of the run manifest, resolved from the trial's
+`limits` section, and its test pack): SOC window, test-pack cell voltage (over the test pack's
+cells in series), temperature, bridge trips, stale data and lost nodes; every event goes to
 /hail/supervisor/events (so into the bag) with its action. On end_trial or safe_stop, and when the
 sim reports it finished, it runs the shutdown sequence once: the bridge to its safe state first
 (lifecycle deactivate), then the sim (/hail/sim/stop), then the bag (/hail/recorder/close), each
@@ -26,17 +27,17 @@ import time
 
 from hail_msgs_py import contract
 from hail_msgs_py import records as r
-from hail_msgs_py.ros import RecordPublisher, create_record_subscription, run_node
+from hail_msgs_py.manifest import load_manifest
+from hail_msgs_py.ros import Param, RecordPublisher, create_record_subscription, declare_parameters, run_node
 
-from .limits import Action, LimitEvent, LimitMonitor, LimitsConfig
+from .limits import Action, LimitEvent, LimitMonitor, limits_of
 
-PARAMETERS = {
-    'trial': 'trial name or path whose `limits` section applies ("" = default limits)',
-    'watch': "sources whose silence is a fault (default ['sim', 'bridge']; ['sim'] for pure runs)",
-    'check_period_s': 'wall seconds between silence checks (default 0.1)',
-    'bridge_node': 'the bridge lifecycle node to drive to its safe state ("" = none)',
-    'service_timeout_s': 'wall seconds to wait for each shutdown step (default 5)',
-}
+PARAMETERS = (
+    Param('manifest', '', 'the run manifest (manifest.json of a run directory; required): limits, '
+          'test pack, pure or hail'),
+    Param('check_period_s', 0.1, 'wall time between silence checks', 's', min=0.001),
+    Param('service_timeout_s', 5.0, 'wall time to wait for each shutdown step', 's', min=0.1),
+)
 EXIT_COMPLETE, EXIT_FAILED = 0, 3
 
 
@@ -48,18 +49,18 @@ class Supervisor:
 
         self.rclpy = rclpy
         self.node = node = Node(contract.SUPERVISOR_NODE)
-        trial = node.declare_parameter('trial', '').value
-        watch = tuple(node.declare_parameter('watch', ['sim', 'bridge']).value)
-        self.check_period = node.declare_parameter('check_period_s', 0.1).value
-        self.bridge_node = node.declare_parameter('bridge_node', contract.BRIDGE_NODE).value
-        self.timeout = node.declare_parameter('service_timeout_s', 5.0).value
-        cfg = LimitsConfig()
-        if trial:
-            from hail_sim.config import load_trial
-            section = load_trial(trial).trial.section('limits')
-            cfg = LimitsConfig.model_validate(section or {})
-        self.cfg = cfg
-        self.monitor = LimitMonitor(cfg, watched=watch)
+        p = declare_parameters(node, PARAMETERS)
+        if not p['manifest']:
+            raise ValueError('parameter manifest is required (a run directory\'s manifest.json)')
+        self.manifest = m = load_manifest(p['manifest'])
+        self.check_period = p['check_period_s']
+        self.timeout = p['service_timeout_s']
+        hail = m.timing.mode == 'hail'
+        # a pure run has no bridge: only the sim's silence matters
+        watch = ('sim', 'bridge') if hail else ('sim',)
+        self.bridge_node = contract.BRIDGE_NODE if hail else ''
+        self.cfg = cfg = limits_of(m)
+        self.monitor = LimitMonitor(cfg, test_series=m.test_pack.series if hail else 0, watched=watch)
         self.log = node.get_logger()
         self.events = RecordPublisher(node, 'events')
         self.group = ReentrantCallbackGroup()
@@ -98,7 +99,8 @@ class Supervisor:
                               ('close_bag', Trigger)):
             self._client(srv_type, contract.SERVICES[key].name)
         self._event('supervisor.start', r.Level.OK, f'supervising with limits {cfg.model_dump(mode="json")}',
-                    (('watch', ','.join(watch)),))
+                    (('watch', ','.join(watch)), ('run_id', m.run_id),
+                     ('test_series', str(self.monitor.test_series))))
 
     # -- events ----------------------------------------------------------------------------------
     def _event(self, name: str, level: r.Level, message: str, values=()) -> None:

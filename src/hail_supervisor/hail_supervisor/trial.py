@@ -7,9 +7,17 @@ uninterrupted one would.
 
     hail trial uuv_lwv_3kt_hail_demo --bench emulated --timing lockstep
 
-A run directory holds everything: `params/<node>.yaml` (each node can be started on its own with
-`ros2 run <pkg> <exe> --ros-args --params-file params/<node>.yaml`), `logs/<node>.log`, `bag/`
-(rosbag2 MCAP), `snapshots/`, `report/` and `run.json` (what ran, exit codes, the outcome).
+The trial is resolved once into the run manifest (hail_supervisor.resolve; everything is checked
+before a process starts) and every node takes its run from that file. Readiness is read from ROS
+and from files, never from a node's output: the emulator's ready file, the recorder's first
+diagnostics status, the supervisor's `supervisor.start` event, the bridge's lifecycle state
+(active); results from the files the sim and the bridge write as they end (`results/`).
+
+A run directory holds everything: `manifest.json`, `params/<node>.yaml` (each node can be started
+on its own with `ros2 run <pkg> <exe> --ros-args --params-file params/<node>.yaml`),
+`logs/<node>.log`, `processes.json` (every process started, with its PID, as it starts), `bag/`
+(rosbag2 MCAP), `snapshots/`, `results/`, `report/` and `run.json` (what ran, exit codes, the
+outcome).
 Every child runs in its own session, so Ctrl-C reaches only the runner, which asks the
 supervisor for a safe stop (bridge to the safe state first, then the sim, then the bag) and then
 stops whatever is left by PID. No process is left behind on any path.
@@ -29,9 +37,13 @@ from pathlib import Path
 import yaml
 
 from hail_msgs_py import contract
+from hail_msgs_py.configio import ConfigError
 from hail_msgs_py.env import apply_ros_defaults
+from hail_msgs_py.manifest import MANIFEST_FILE, write_json_atomic, write_manifest
+from hail_msgs_py.snapshot import load_snapshot
 
 from .processes import NodeProcess, WaitTimeout, fastdds_shm_clean, python_module
+from .resolve import resolve_run
 
 
 @dataclass
@@ -55,6 +67,7 @@ class TrialOptions:
 
 @dataclass
 class RunState:
+    recorder_ready: bool = False
     sim_time_s: float = 0.0
     soc: float = float('nan')
     power_w: float = float('nan')
@@ -78,40 +91,35 @@ def write_params(path: Path, params: dict) -> Path:
 
 class TrialRunner:
     def __init__(self, opts: TrialOptions):
-        from hail_sim.config import load_trial
         self.opts = opts
-        self.rt = load_trial(opts.trial, {'fidelity': opts.fidelity} if opts.fidelity else None)
-        self.trial_path = str(Path(self.rt.source).resolve())
-        self.pure = opts.bench == 'none'
-        self.bench_cfg = None
-        self.emulated = False
-        if not self.pure:
-            from hail_hw_bridge.config import load_bench
-            self.bench_cfg = load_bench(opts.bench)
-            # a bench whose instruments are 'emulator:' resources runs on hail-bench
-            self.emulated = 'emulator:' in self.bench_cfg.model_dump_json()
-        self.timing = opts.timing or ('asap' if self.pure else 'lockstep')
-        if self.pure and self.timing == 'lockstep':
-            raise TrialError('lockstep needs a bench (--bench emulated or a bench config)')
-        if not self.pure and self.timing not in ('lockstep', 'realtime'):
-            raise TrialError(f'timing {self.timing!r}: use lockstep or realtime with a bench')
-        if not self.pure and not self.emulated and self.timing == 'lockstep':
-            raise TrialError('real instruments cannot run in lockstep: use --timing realtime')
         stamp = dt.datetime.now().strftime('%Y%m%d-%H%M%S')
-        self.dir = Path(opts.out) if opts.out else Path('out') / f'{self.rt.trial.name}-{stamp}'
+        try:
+            self.manifest = m = resolve_run(
+                opts.trial, bench=opts.bench, timing=opts.timing, fidelity=opts.fidelity,
+                duration_s=opts.duration_s, imperfections=opts.imperfections, latency_s=opts.latency_s,
+                seed=opts.seed, snapshot_period_s=opts.snapshot_period_s, overrun_policy=opts.overrun_policy)
+        except (ConfigError, FileNotFoundError) as e:
+            raise TrialError(str(e)) from None
+        self.pure = m.timing.mode == 'pure'
+        self.emulated = bool(m.bench and m.bench.emulated)  # its instruments are hail-bench's
+        self.timing = m.timing.timing
+        self.dir = Path(opts.out) if opts.out else Path('out') / f'{m.trial.name}-{stamp}'
         if self.dir.exists() and any(self.dir.iterdir()):
             raise TrialError(f'run directory {self.dir} exists and is not empty')
         self.dir.mkdir(parents=True, exist_ok=True)
+        self.manifest_path = write_manifest(self.dir / MANIFEST_FILE, m).resolve()
+        self.results = (self.dir / 'results').resolve()
         self.env = dict(os.environ)
         apply_ros_defaults(self.env)
         self.env['PYTHONUNBUFFERED'] = '1'
         self.env.setdefault('ROS_LOG_DIR', str(self.dir / 'logs' / 'ros'))
         self.procs: dict[str, NodeProcess] = {}
+        self.pids: list[dict] = []
         self.state = RunState()
         self.restarts = 0
         self.outcome = 'unknown'
         self.reason = ''
-        self.duration = self.opts.duration_s or self.rt.mission.duration
+        self.duration = m.timing.duration_s
 
     # -- processes -------------------------------------------------------------------------------
     def _start(self, name: str, args: list[str]) -> NodeProcess:
@@ -119,6 +127,10 @@ class TrialRunner:
         log.parent.mkdir(parents=True, exist_ok=True)
         p = NodeProcess(args, self.env, name=name, log_path=log, new_session=True).start()
         self.procs[name] = p
+        self.pids.append({'name': name, 'pid': p.pid})
+        # every process this run started, as it starts (a restart adds a line): for an operator, a
+        # test or a later clean-up that must find them by PID
+        write_json_atomic(self.dir / 'processes.json', self.pids)
         return p
 
     def _node(self, name: str, module: str, params: dict) -> NodeProcess:
@@ -131,9 +143,8 @@ class TrialRunner:
         return not self.pure and self.timing == 'lockstep'
 
     def _sim_params(self, resume: str = '') -> dict:
-        p = {'trial': self.trial_path, 'mode': 'pure' if self.pure else 'hail', 'timing': self.timing,
+        p = {'manifest': str(self.manifest_path), 'result_file': str(self.results / 'sim.json'),
              'snapshot_dir': str((self.dir / 'snapshots').resolve()),
-             'snapshot_period_s': float(self.opts.snapshot_period_s or max(self.duration / 20.0, 1.0)),
              # start only once the recorder, the supervisor and this runner hear the sim, and the
              # bridge and the recorder hear its demands: the bag holds the first period too
              'min_state_subscribers': 3, 'min_demand_subscribers': 2}
@@ -141,81 +152,89 @@ class TrialRunner:
             # a starved recorder slows the trial instead of losing messages: 2000 periods of
             # slack, well inside the loop topics' depth of 10 000
             p['recorder_lead_periods'] = RECORDER_LEAD_PERIODS
-        if self.opts.fidelity:
-            p['fidelity'] = self.opts.fidelity
-        if self.opts.duration_s:
-            p['duration_s'] = float(self.opts.duration_s)
-        if self.timing == 'realtime':
-            p['overrun_policy'] = self.opts.overrun_policy
         if self.lockstep_bench:
             p['bridge_state'] = 'required'  # every snapshot holds the bridge's and emulator's state
         if resume:
             p['resume_from'] = resume
         return p
 
-    def _custom_data(self) -> Path:
-        from hail_msgs_py.snapshot import config_hash, software_version
-        data = {'hail.trial': self.rt.trial.model_dump(mode='json'),
-                'hail.vehicle': self.rt.vehicle.model_dump(mode='json'),
-                'hail.mission': self.rt.mission.model_dump(mode='json'),
-                'hail.cell': self.rt.cell.model_dump(mode='json'),
-                'hail.run': {'trial_path': self.trial_path, 'bench': self.opts.bench, 'timing': self.timing,
-                             'imperfections':
-                             self.opts.imperfections, 'latency_s': self.opts.latency_s,
-                             'emulator_seed': self.opts.seed, 'duration_s': self.duration,
-                             'fidelity': self.opts.fidelity or self.rt.fidelity,
-                             'config_hash': config_hash(self.rt.trial, self.rt.vehicle, self.rt.mission),
-                             'hail_sim_version': software_version()}}
-        path = self.dir / 'params' / 'bag_custom_data.yaml'
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(yaml.safe_dump(data, sort_keys=False))
-        return path
+    def _wait(self, proc: NodeProcess, ready, what: str) -> None:
+        """Until ``ready()`` (spinning the monitoring node): a TrialError naming ``what`` if the
+        process exits first or the start timeout passes."""
+        deadline = time.monotonic() + self.opts.start_timeout_s
+        while not ready():
+            if proc.poll() is not None:
+                raise TrialError(f'{what} exited with code {proc.poll()} before it was ready: '
+                                 f'{proc.output_tail(5)}')
+            if time.monotonic() > deadline:
+                raise TrialError(f'{what} was not ready within {self.opts.start_timeout_s:g} s')
+            self.executor.spin_once(timeout_sec=0.05)
 
     def _start_emulator(self) -> str:
-        """hail-bench; returns its endpoints file."""
+        """hail-bench with the manifest's test pack; returns its endpoints file."""
         ready = self.dir / 'bench.json'
         ready.unlink(missing_ok=True)  # a restart: the new emulator's ports, not the old ones
-        b = self.bench_cfg
-        args = ['--ready-file', str(ready), '--imperfections', self.opts.imperfections,
-                '--seed', str(self.opts.seed), '--no-pty', '--cell', b.test_cell,
-                '--series', str(b.test_series), '--parallel', str(b.test_parallel)]
-        if self.timing == 'lockstep':
+        tp, emu = self.manifest.test_pack, self.manifest.emulator
+        args = ['--ready-file', str(ready), '--imperfections', emu.imperfections, '--seed', str(emu.seed),
+                '--no-pty', '--cell', tp.cell, '--series', str(tp.series), '--parallel', str(tp.parallel)]
+        if emu.lockstep:
             args.append('--lockstep')
-        if self.opts.latency_s:
-            args += ['--latency', f'load={self.opts.latency_s}']
-        emu = self._start('bench_emulator', python_module('hail_hw_bridge.emulator', *args))
-        emu.wait_for_output(r'"pid"', self.opts.start_timeout_s)
+        if emu.latency_s:
+            args += ['--latency', f'load={emu.latency_s}']
+        proc = self._start('bench_emulator', python_module('hail_hw_bridge.emulator', *args))
+        self._wait(proc, ready.exists, 'the bench emulator')
         return str(ready)
 
     def _start_bridge(self, endpoints: str, restore_from: str = '') -> None:
-        params = {'bench': str(Path(self.opts.bench).resolve()) if Path(self.opts.bench).exists()
-                  else self.opts.bench, 'emulator_endpoints': endpoints, 'trial': self.trial_path,
-                  'lockstep': self.timing == 'lockstep', 'auto_start': True,
-                  'fidelity': self.opts.fidelity or ''}  # the sim's I/O period, for the watchdog
+        params = {'manifest': str(self.manifest_path), 'emulator_endpoints': endpoints, 'auto_start': True,
+                  'result_file': str(self.results / 'bridge.json')}
         if restore_from:
             params['restore_from'] = restore_from
+        self.bridge_active = False
         br = self._node('bridge', 'hail_hw_bridge.bridge_node', params)
-        m = br.wait_for_output(r'HAIL_BRIDGE_(READY|CONFIGURE_FAILED|RESTORE_FAILED|EXIT)',
-                               self.opts.start_timeout_s)
-        if m.group(1) != 'READY':
-            raise TrialError(f'the bridge did not start: {br.output_tail(5)}')
+        self._wait(br, self._bridge_is_active, 'the bridge')
+
+    def _bridge_is_active(self) -> bool:
+        """The bridge's lifecycle state, asked over its standard get_state service."""
+        from lifecycle_msgs.msg import State
+        from lifecycle_msgs.srv import GetState
+        if self.bridge_active:
+            return True
+        cli = self.clients.get('bridge_state')
+        if cli is None:
+            cli = self.clients['bridge_state'] = self.node.create_client(
+                GetState, f'/{contract.BRIDGE_NODE}/get_state')
+        if not cli.service_is_ready():
+            return False
+        pending = self.clients.get('bridge_state_future')
+        if pending is None:
+            self.clients['bridge_state_future'] = cli.call_async(GetState.Request())
+            return False
+        if not pending.done():
+            return False
+        del self.clients['bridge_state_future']
+        res = pending.result()
+        self.bridge_active = res is not None and res.current_state.id == State.PRIMARY_STATE_ACTIVE
+        return self.bridge_active
+
+    def _supervisor_started(self) -> bool:
+        """Its start event, for this run (another trial on the domain has another run_id)."""
+        return any(e.name == 'supervisor.start' and dict(e.values).get('run_id') == self.manifest.run_id
+                   for e in self.state.events)
 
     def start_all(self) -> None:
-        t = self.opts.start_timeout_s
         endpoints = self._start_emulator() if self.emulated else ''
         rec = self._node('recorder', 'hail_supervisor.recorder_node', {
             'bag_path': str((self.dir / 'bag').resolve()), 'segment_s': 10.0,
-            'custom_data_file': str(self._custom_data().resolve())})
-        rec.wait_for_output('recording', t)
-        watch = ['sim'] if self.pure else ['sim', 'bridge']
-        sup = self._node('supervisor', 'hail_supervisor.supervisor_node', {
-            'trial': self.trial_path, 'watch': watch,
-            'bridge_node': '' if self.pure else contract.BRIDGE_NODE})
-        sup.wait_for_output('supervisor.start', t)
+            'manifest': str(self.manifest_path)})
+        self._wait(rec, lambda: self.state.recorder_ready, 'the recorder')
+        sup = self._node('supervisor', 'hail_supervisor.supervisor_node',
+                         {'manifest': str(self.manifest_path)})
+        self._wait(sup, self._supervisor_started, 'the supervisor')
         if not self.pure:
             self._start_bridge(endpoints)
         sim = self._node('sim', 'hail_sim.sim_node', self._sim_params())
-        print(json.dumps({'sim_pid': sim.pid}), flush=True)
+        self._say(f'sim started (pid {sim.pid})')
 
     def stop_all(self) -> None:
         """Everything still running, stopped by PID: bridge before emulator, in reverse order."""
@@ -240,6 +259,10 @@ class TrialRunner:
             self.state.soc = s.soc
             self.state.power_w = s.power_w
 
+        def on_diagnostics(rep):
+            if any(e.name == f'{contract.RECORDER_NODE}: bag' for e in rep.entries):
+                self.state.recorder_ready = True
+
         def on_events(rep):
             for e in rep.entries:
                 self.state.events.append(e)
@@ -251,6 +274,7 @@ class TrialRunner:
 
         create_record_subscription(node, 'sim_pack_state', on_pack)
         create_record_subscription(node, 'events', on_events)
+        create_record_subscription(node, 'diagnostics', on_diagnostics)
         return node
 
     def _say(self, text: str) -> None:
@@ -289,13 +313,12 @@ class TrialRunner:
             self._restart_bench(snap)
         self._say(f'restarting the sim from {snap.name} (restart {self.restarts})')
         self.procs['sim'] = self._node('sim', 'hail_sim.sim_node', self._sim_params(resume=str(snap)))
-        print(json.dumps({'sim_pid': self.procs['sim'].pid}), flush=True)
+        self._say(f'sim restarted (pid {self.procs["sim"].pid})')
 
     def _restart_bench(self, snap: Path) -> None:
         """Lockstep: the bridge tripped to its safe state when the sim went (its command
         watchdog) and the emulator's time has run past the snapshot. Both are replaced by fresh
         processes, the bridge restoring itself and the emulator from the snapshot."""
-        from hail_msgs_py.snapshot import load_snapshot
         _, meta = load_snapshot(snap)
         if not meta.get('bridge_state'):
             raise TrialError(f'{snap.name} holds no bridge state: the lockstep bench cannot continue from it')
@@ -310,8 +333,9 @@ class TrialRunner:
     def run(self) -> int:
         from rclpy.executors import SingleThreadedExecutor
         self.bar = None
-        node = self._monitor_node()
-        executor = SingleThreadedExecutor(context=self.ctx)
+        self.node = node = self._monitor_node()
+        self.clients: dict = {}
+        self.executor = executor = SingleThreadedExecutor(context=self.ctx)
         executor.add_node(node)
         interrupted = False
         t0 = time.monotonic()
@@ -319,7 +343,7 @@ class TrialRunner:
             self.start_all()
             if self.opts.progress:
                 from tqdm import tqdm
-                self.bar = tqdm(total=round(self.duration), unit='sim s', desc=self.rt.trial.name,
+                self.bar = tqdm(total=round(self.duration), unit='sim s', desc=self.manifest.trial.name,
                                 dynamic_ncols=True)
             sup = self.procs['supervisor']
             last_post = ''
@@ -367,37 +391,33 @@ class TrialRunner:
         ends = [e for e in self.state.events if e.name == 'shutdown.bag']
         if ends and not self.reason:
             self.reason = dict(ends[-1].values).get('reason', ends[-1].message)
-        summary = {'trial': self.rt.trial.name, 'outcome': self.outcome, 'reason': self.reason,
+        summary = {'trial': self.manifest.trial.name, 'run_id': self.manifest.run_id,
+                   'outcome': self.outcome, 'reason': self.reason,
                    'bench': self.opts.bench, 'timing': self.timing, 'restarts': self.restarts,
                    'wall_s': time.monotonic() - t0, 'sim_time_s': self.state.sim_time_s,
                    'exit_codes': {n: p.poll() for n, p in self.procs.items()},
                    'events': [[e.level.name, e.name, e.message] for e in self.state.events]}
-        sim_result = self._sim_result()
-        if sim_result:
-            summary['sim'] = sim_result
-        bridge_result = self._result_line('bridge', 'HAIL_BRIDGE_EXIT')
-        if bridge_result:
-            summary['bridge'] = bridge_result
-        (self.dir / 'run.json').write_text(json.dumps(summary, indent=2))
+        for name in ('sim', 'bridge'):  # after restarts, the run that finished
+            result = self._result(name)
+            if result:
+                summary[name] = result
+        write_json_atomic(self.dir / 'run.json', summary)
         if self.opts.report and (self.dir / 'bag' / 'metadata.yaml').exists():
             from .report import build_report
             out = build_report(self.dir)
             print(f'report: {out / "report.md"}')
-        print(f'{self.rt.trial.name}: {self.outcome} ({self.reason}); run directory {self.dir}')
+        print(f'{self.manifest.trial.name}: {self.outcome} ({self.reason}); run directory {self.dir}')
         if interrupted:
             return 130
         return 0 if self.outcome == 'complete' else 3
 
-    def _sim_result(self) -> dict:
-        """The last sim process's result line (after restarts, the run that finished)."""
-        return self._result_line('sim', 'HAIL_SIM_RESULT')
-
-    def _result_line(self, name: str, tag: str) -> dict:
-        proc = self.procs.get(name)
-        for line in reversed(proc.lines if proc else []):
-            if line.startswith(tag + ' '):
-                return json.loads(line.split(' ', 1)[1])
-        return {}
+    def _result(self, name: str) -> dict:
+        """What node ``name`` wrote as it ended (results/<name>.json), {} if it wrote nothing."""
+        path = self.results / f'{name}.json'
+        try:
+            return json.loads(path.read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            return {}
 
     def _safe_stop(self, executor, node) -> None:
         from std_srvs.srv import Trigger

@@ -1,0 +1,86 @@
+"""A bench whose test pack is not the seed's 5 cells: the run manifest carries the test pack to
+every consumer (the emulator's pack, the bridge's scaling, the supervisor's per-cell limits, the
+report's logger energy), so a 4-cell bench is as right as the 5-cell one."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+import yaml
+from harness import wait_until
+from test_trial import _emulator_control, children_gone, sim_started
+
+from hail_msgs_py.configio import read_yaml, resolve_config
+from hail_msgs_py.manifest import load_manifest
+from hail_supervisor.limits import LimitMonitor, LimitsConfig
+from hail_msgs_py import records as r
+
+TRIAL = 'uuv_lwv_3kt_demo'
+
+
+def four_cell_bench(tmp_path, fault_high_v=16.8):
+    """The emulated bench with 4 CGR18650A cells: every voltage of the bench file scaled to 4
+    cells (3.0-4.2 V a cell), the supply's CV at 4.2 V a cell."""
+    b = read_yaml(resolve_config('emulated', 'benches'))
+    b.update(name='emulated_4cell', test_series=4)
+    b['load']['undervoltage_v'] = 12.0
+    b['supply'].update(voltage_v=16.8, ovp_v=17.6)
+    b['limits'].update(fault_low_v=12.0, warn_low_v=12.4, warn_high_v=16.64, fault_high_v=fault_high_v)
+    path = tmp_path / 'emulated_4cell.yaml'
+    path.write_text(yaml.safe_dump(b))
+    return path
+
+
+def hail_trial(node_process, out, bench, duration='20'):
+    return node_process([sys.executable, '-m', 'hail_supervisor.cli', 'trial', TRIAL, '--out', str(out),
+                         '--fidelity', 'averaged', '--no-progress', '--bench', str(bench),
+                         '--duration', duration], name='hail-trial')
+
+
+def test_supervisor_limits_count_the_test_packs_cells():
+    """16.9 V is 4.225 V a cell on 4 cells (over 4.2 V) but 3.38 V on 5: the divisor matters."""
+    state = r.PackState(stamp_ns=0, source='test_pack', voltage_v=16.9, current_a=1.0, soc=float('nan'),
+                        temperature_c=25.0)
+    four, five = LimitMonitor(LimitsConfig(), test_series=4), LimitMonitor(LimitsConfig(), test_series=5)
+    ev4 = [e for k in range(3) for e in four.on_test_pack(state, float(k))]
+    ev5 = [e for k in range(3) for e in five.on_test_pack(state, float(k))]
+    assert [e.kind for e in ev4] == ['cell_voltage'] and 'cell voltage 4.225 V above 4.2 V' in ev4[0].message
+    assert ev5 == []
+    none = LimitMonitor(LimitsConfig(), test_series=0)  # no test pack: a named fault, not a crash
+    assert 'no test pack' in none.on_test_pack(state, 0.0)[0].message
+
+
+def test_four_cell_bench_trial_is_as_right_as_the_five_cell_one(node_process, tmp_path):
+    out = tmp_path / 'run'
+    proc = hail_trial(node_process, out, four_cell_bench(tmp_path))
+    assert proc.wait_exit(240) == 0, proc.output_tail()
+    run, gone = children_gone(out)
+    assert gone and run['outcome'] == 'complete', run['reason']
+    m = load_manifest(out)
+    assert (m.test_pack.series, m.test_pack.parallel, m.sim_pack.cells) == (4, 1, 777)
+    assert m.test_scale == pytest.approx(777 / 4)
+    start = [e for e in run['events'] if e[1] == 'supervisor.start']
+    assert start, run['events']
+    e = json.loads((out / 'report' / 'report.json').read_text())['energy']
+    # the same figures as the 5-cell bench's 20 s run (test_trial): HAIL vs Sim far below 0.1 %,
+    # the 2 s logger within its sampling error (a 5-cell divisor would read 25 % high)
+    assert e['err_HAIL_vs_Sim_pct'] < 0.1
+    assert e['err_logger_vs_Sim_pct'] < 1.0, e
+    assert e['E_logger_Wh'] == pytest.approx(e['E_Sim_Wh'], rel=0.01)
+
+
+def test_four_cell_supervisor_trips_on_a_cell_over_its_limit(node_process, tmp_path):
+    """+0.8 V on the 4-cell pack's ~16.1 V is about 4.22 V a cell: the supervisor's per-cell
+    limit fires (the bench's own limit is set above it here, so only the supervisor can see it)."""
+    out = tmp_path / 'run'
+    proc = hail_trial(node_process, out, four_cell_bench(tmp_path, fault_high_v=17.2), duration='60')
+    wait_until(lambda: sim_started(out), 120, 'the sim to start')
+    _emulator_control(out, 'EMUL:FAULT:OVOLT 0.8')
+    assert proc.wait_exit(240) == 3, proc.output_tail()
+    run, gone = children_gone(out)
+    assert gone and run['outcome'] == 'failed'
+    cell = [e for e in run['events'] if e[1] == 'limit.cell_voltage']
+    assert cell and 'above 4.2 V' in cell[0][2], run['events']
+    assert float(cell[0][2].split('cell voltage ')[1].split(' V')[0]) == pytest.approx(4.22, abs=0.02)
