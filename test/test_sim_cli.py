@@ -42,6 +42,10 @@ def test_run_writes_outputs(tmp_path, capsys):
         assert key in s
     assert s['fidelity'] == 'switching'
     assert s['run_length_s'] == pytest.approx(6.0, abs=0.002)
+    # the breakdown is in Wh and its keys say so (no '_j' suffix left over from the joules)
+    b = s['energy_breakdown_wh']
+    assert b and not any(k.endswith('_j') for k in b)
+    assert b['battery'] == pytest.approx(s['energy_wh'], rel=1e-12)
     assert s['energy_wh'] * 3600 == pytest.approx(s['average_power_w'] * s['run_length_s'], rel=1e-12)
     assert s['end_soc'] < s['start_soc']
     assert s['error'] is None

@@ -153,7 +153,7 @@ def run(
         'predicted_endurance_s': predicted_endurance(run_length, soc0, soc_end),
         'predicted_endurance_hms': hms(predicted_endurance(run_length, soc0, soc_end)),
         'mean_speed_mps': (float(np.mean(series['speed'])) if len(series['speed']) else 0.0),
-        'energy_breakdown_wh': {k: v / 3600.0 for k, v in en.items() if k.endswith('_j')},
+        'energy_breakdown_wh': {k.removesuffix('_j'): v / 3600.0 for k, v in en.items() if k.endswith('_j')},
         'wall_time_s': wall,
         'ns_per_step': wall / steps * 1e9 if steps else 0.0,
         'realtime_factor': run_length / wall if wall > 0 else math.inf,
