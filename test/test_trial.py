@@ -184,3 +184,26 @@ def test_lost_bridge_fails_the_trial_without_hanging(node_process, tmp_path):
     kinds = [e[1] for e in run['events']]
     assert 'limit.lost_bridge' in kinds or 'trial.sim_finished' in kinds
     assert 'shutdown.bag' in kinds and (out / 'report' / 'report.md').exists()
+
+
+@pytest.mark.parametrize('args, limits, message', [
+    (('--duration', '300'), None, "--duration 300 s is longer than mission 'uuv_3kt_demo' (120 s)"),
+    ((), {'temperature_max': 'hot'}, 'limits.temperature_max'),
+    ((), {'test_pack_cells': 4}, 'limits.test_pack_cells: unknown key'),
+    ((), {'cell_voltage_min': '4.3 V'}, 'cell_voltage_min must be below'),
+])
+def test_a_run_that_cannot_be_resolved_starts_nothing(node_process, tmp_path, args, limits, message):
+    """Everything is checked when the run manifest is resolved, before any process starts, and the
+    message names the key."""
+    trial = TRIAL
+    if limits:
+        data = yaml.safe_load((builtin_config_dir('trials') / f'{TRIAL}.yaml').read_text())
+        data['limits'] = limits
+        trial = tmp_path / 'trial.yaml'
+        trial.write_text(yaml.safe_dump(data))
+    out = tmp_path / 'run'
+    proc = node_process([sys.executable, '-m', 'hail_supervisor.cli', 'trial', str(trial), '--out', str(out),
+                         '--bench', 'emulated', '--no-progress', *args], name='hail-trial')
+    assert proc.wait_exit(60) == 2
+    assert message in proc.output(), proc.output_tail()
+    assert not out.exists()  # no run directory, no process
