@@ -193,8 +193,15 @@ def test_nothing_runs_on_invalid_input(env, tmp_path, capsys):
 def test_trial_sections_registry(env):
     veh, mis, tri, load = env
     t = copy.deepcopy(tri)
-    t['limits'] = {'anything': 1}  # pre-registered, free-form until its owner registers a model
-    assert load(tri=t).trial.section('limits') == {'anything': 1}
+    t['bench'] = {'anything': 1}  # pre-registered, free-form until its owner registers a model
+    assert load(tri=t).trial.section('bench') == {'anything': 1}
+    # the supervisor's limits are validated with the trial (hail_msgs_py.limits)
+    t['limits'] = {'temperature_max': '44 degC'}
+    assert load(tri=t).trial.section('limits').temperature_max == 44.0
+    t['limits'] = {'anything': 1}
+    _expect(load, 'limits.anything: unknown key', tri=t)
+    t['limits'] = {'temperature_max': '300 V'}
+    _expect(load, 'limits.temperature_max', tri=t)
 
     class Timing(BaseModel):
         model_config = ConfigDict(extra='forbid')

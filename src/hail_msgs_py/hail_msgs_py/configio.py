@@ -21,13 +21,17 @@ class ConfigError(ValueError):
 def format_validation_error(err: ValidationError, source: str) -> str:
     lines = [f'invalid configuration in {source}:']
     for e in err.errors():
-        loc = '.'.join(str(p) for p in e['loc']) or '<top level>'
+        loc = '.'.join(str(p) for p in e['loc'])
         msg = e['msg']
         if e['type'] == 'extra_forbidden':
             msg = 'unknown key'
         elif e['type'] == 'missing':
             msg = 'missing value'
-        lines.append(f'  {loc}: {msg}')
+        if not loc and e['type'] == 'value_error':
+            # a whole-file check whose message names its keys ('key: what; key: what')
+            lines += [f'  {part}' for part in msg.removeprefix('Value error, ').split('; ')]
+            continue
+        lines.append(f'  {loc or "<top level>"}: {msg}')
     return '\n'.join(lines)
 
 

@@ -15,10 +15,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, model_validator
 
 from hail_msgs_py.configio import ConfigError, format_validation_error, read_yaml, resolve_config, validate
 
+from hail_msgs_py.limits import LimitsConfig
 from hail_msgs_py.units import Q, QList
 
 from .battery import CellParameters, load_cell_parameters
@@ -413,7 +414,8 @@ class OutputSection(_Strict):
     progress: bool = True
 
 
-_TRIAL_SECTIONS: dict[str, type[BaseModel] | None] = {'bench': None, 'limits': None, 'timing': None}
+# the supervisor's limits are part of the contract: validated with the trial, before anything runs
+_TRIAL_SECTIONS: dict[str, type[BaseModel] | None] = {'bench': None, 'limits': LimitsConfig, 'timing': None}
 
 
 def register_trial_section(name: str, model: type[BaseModel] | None) -> None:
@@ -438,7 +440,7 @@ class TrialConfig(BaseModel):
 
     @model_validator(mode='before')
     @classmethod
-    def _sections(cls, data: Any) -> Any:
+    def _sections(cls, data: Any, info: ValidationInfo) -> Any:
         if isinstance(data, dict):
             for key, val in list(data.items()):
                 if key in cls.model_fields:
@@ -451,9 +453,12 @@ class TrialConfig(BaseModel):
                         raise ValueError(f'section {key!r} must be a mapping')
                 else:
                     try:
-                        data = {**data, key: model.model_validate(val)}
+                        data = {**data, key: model.model_validate(val or {}, context=info.context)}
                     except ValidationError as e:
-                        raise ValueError(f'section {key!r}: {format_validation_error(e, key)}') from None
+                        raise ValueError('; '.join(
+                            f"{'.'.join(str(p) for p in (key, *err['loc']))}: "
+                            f"{'unknown key' if err['type'] == 'extra_forbidden' else err['msg']}"
+                            for err in e.errors())) from None
         return data
 
     def section(self, name: str) -> Any:

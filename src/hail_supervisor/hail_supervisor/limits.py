@@ -8,59 +8,13 @@ single ADC spike cannot stop a 12 h trial but a real excursion stops it within a
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass, field
 
-from pydantic import BaseModel, ConfigDict, Field
-
 from hail_msgs_py import records as r
-from hail_msgs_py.units import Q
+from hail_msgs_py.limits import Action, LimitsConfig
 
-
-class Action(str, enum.Enum):
-    WARN = 'warn'  # an event, nothing else
-    END_TRIAL = 'end_trial'  # the normal end: the shutdown sequence, trial complete
-    SAFE_STOP = 'safe_stop'  # a fault: the shutdown sequence, trial failed
-    RESTART = 'restart'  # a lost sim: restart it from the latest snapshot (the trial runner does)
-
-
-class ActionsConfig(BaseModel):
-    model_config = ConfigDict(extra='forbid', frozen=True)
-    soc: Action = Action.END_TRIAL
-    cell_voltage: Action = Action.SAFE_STOP
-    temperature: Action = Action.SAFE_STOP
-    bridge_trip: Action = Action.SAFE_STOP
-    stale: Action = Action.WARN
-    lost_sim: Action = Action.RESTART
-    lost_bridge: Action = Action.SAFE_STOP
-
-
-class LimitsConfig(BaseModel):
-    """The trial's `limits` section (every key optional; defaults are the seed's)."""
-
-    model_config = ConfigDict(extra='forbid', frozen=True)
-    soc_start: float = Field(0.85, gt=0.0, le=1.0)
-    soc_start_tolerance: float = Field(0.02, ge=0.0, le=1.0)
-    soc_stop: float = Field(0.20, ge=0.0, lt=1.0)
-    cell_voltage_min: Q('V') = Field(3.0, gt=0.0)
-    cell_voltage_max: Q('V') = Field(4.2, gt=0.0)
-    temperature_warn: Q('degC') = 40.0
-    temperature_max: Q('degC') = 45.0
-    debounce_samples: int = Field(3, ge=1, le=1000)
-    stale_after: Q('s') = Field(2.0, gt=0.0)
-    lost_after: Q('s') = Field(5.0, gt=0.0)
-    actions: ActionsConfig = ActionsConfig()
-
-    def model_post_init(self, _ctx) -> None:
-        if self.cell_voltage_min >= self.cell_voltage_max:
-            raise ValueError('limits.cell_voltage_min must be below limits.cell_voltage_max')
-        if self.temperature_warn > self.temperature_max:
-            raise ValueError('limits.temperature_warn must not exceed limits.temperature_max')
-        if self.stale_after >= self.lost_after:
-            raise ValueError('limits.stale_after must be shorter than limits.lost_after')
-        if self.soc_stop >= self.soc_start:
-            raise ValueError('limits.soc_stop must be below limits.soc_start')
+__all__ = ['Action', 'LimitsConfig', 'LimitEvent', 'LimitMonitor', 'limits_of']
 
 
 def limits_of(manifest) -> LimitsConfig:

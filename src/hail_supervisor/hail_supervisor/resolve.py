@@ -16,7 +16,8 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from hail_hw_bridge.config import load_bench
-from hail_msgs_py.configio import ConfigError, format_validation_error, resolve_config
+from hail_msgs_py.configio import ConfigError, resolve_config
+from hail_msgs_py.limits import LimitsConfig
 from hail_msgs_py.manifest import (
     BenchSpec,
     EmulatorSpec,
@@ -31,7 +32,6 @@ from hail_msgs_py.units import unit_of
 from hail_sim.battery import load_cell_parameters
 from hail_sim.config import load_trial
 
-from .limits import LimitsConfig
 
 _SOFTWARE = ('hail_msgs_py', 'hail_sim', 'hail_hw_bridge', 'hail_supervisor', 'numpy', 'numba',
              'pydantic', 'rosbags', 'ros-jazzy-rclpy', 'pyvisa', 'pyvisa-py', 'pyserial')
@@ -55,20 +55,15 @@ def exact_ns(seconds: float, what: str) -> int:
     return int(ns)
 
 
-def resolve_limits(section: dict | None, source: str) -> tuple[LimitsConfig, dict[str, LimitSpec]]:
-    """The supervisor's limits from a trial's ``limits`` section, each value with its source."""
-    section = section or {}
-    try:
-        cfg = LimitsConfig.model_validate(section)
-    except ValidationError as e:
-        raise ConfigError(format_validation_error(e, f'{source}: limits').replace(
-            '\n  ', '\n  limits.')) from None
-    except ValueError as e:  # the cross-checks of model_post_init
-        raise ConfigError(f'invalid configuration in {source}: {e}') from None
+def resolve_limits(trial) -> tuple[LimitsConfig, dict[str, LimitSpec]]:
+    """The supervisor's limits of a trial (its ``limits`` section, validated with the trial), each
+    value with its source."""
+    cfg = trial.trial.section('limits') or LimitsConfig()
+    source = str(Path(trial.source).resolve())
     units = {name: unit_of(field) for name, field in LimitsConfig.model_fields.items()}
     specs = {}
     for name, value in cfg.model_dump(mode='json', exclude={'actions'}).items():
-        where = f'trial {source}: limits.{name}' if name in section else 'default'
+        where = f'trial {source}: limits.{name}' if name in cfg.model_fields_set else 'default'
         specs[name] = LimitSpec(value=value, unit=units.get(name, ''), source=where)
     return cfg, specs
 
@@ -124,7 +119,7 @@ def resolve_run(trial: str | Path, *, bench: str = 'none', timing: str = '', fid
     t = TimingSpec(mode='pure' if pure else 'hail', timing=timing, fidelity=fid, plant_step_ns=h_ns,
                    steps_per_period=n_sub, io_period_ns=h_ns * n_sub, duration_s=duration,
                    n_periods=n_periods, snapshot_period_s=snapshot_period_s, overrun_policy=overrun_policy)
-    limits_cfg, limits = resolve_limits(rt.trial.section('limits'), source)
+    limits_cfg, limits = resolve_limits(rt)
     pack = rt.vehicle.pack
     return RunManifest(
         run_id=run_id or uuid.uuid4().hex[:12],
