@@ -1,5 +1,11 @@
 """Protocol front ends of the bench emulator: SCPI personas and BK 8500 frames.
 
+The SCPI load and supply personas are derived from the drivers' dialect tables
+(:data:`~hail_hw_bridge.drivers.scpi_load.LOAD_DIALECTS`,
+:data:`~hail_hw_bridge.drivers.scpi_supply.SUPPLY_DIALECTS`): every command of an entry is
+answered at its ``spec`` by the behaviour named after its field (``handlers`` below), so a new
+dialect needs no code here unless it brings a new behaviour.
+
 One emulated load sits behind several front doors (a SCPI persona over TCP and a pty, BK 8500
 frames over TCP and a pty): they all act on the same :class:`~.bench.Bench`.
 """
@@ -10,23 +16,18 @@ import base64
 import json
 import struct
 import zlib
+from dataclasses import fields
 
 from ..drivers import bk8500 as bk
+from ..drivers.scpi_load import LOAD_DIALECTS
+from ..drivers.scpi_supply import SUPPLY_DIALECTS
+from ..drivers.table import Cmd, Setting, Switch
 from .bench import Bench, describe_state
 from .scpi_parser import Call, CommandTree, ErrorQueue, ScpiError, ScpiSession, boolean, number
 
-LOAD_IDN = {
-    'n3300a': 'HEWLETT-PACKARD,6060B,HAILEMU01,A.02.01',
-    'dl3000': 'RIGOL TECHNOLOGIES,DL3021,HAILEMU02,00.01.02',
-    'sdl1000x': 'Siglent Technologies,SDL1020X,HAILEMU03,1.1.1.21',
-    'bk8600': 'B&K Precision,8600,HAILEMU04,1.37-1.42',
-    'chroma63600': 'Chroma,63640-80-80,HAILEMU05,1.00',
-}
-SUPPLY_IDN = {
-    'generic': 'HAIL,EMU-SUPPLY,HAILEMU06,1.0',
-    'e36xx': 'Keysight Technologies,E36312A,HAILEMU07,2.1.0',
-    'dp800': 'RIGOL TECHNOLOGIES,DP832,HAILEMU08,00.01.16',
-}
+# one persona per dialect table entry (aliases such as hp6060b share their entry's persona)
+LOAD_IDN = {k: d.emulator_idn for k, d in LOAD_DIALECTS.items() if d.key == k}
+SUPPLY_IDN = {k: d.emulator_idn for k, d in SUPPLY_DIALECTS.items() if d.key == k}
 LOAD_PERSONAS = tuple(LOAD_IDN)
 SUPPLY_PERSONAS = tuple(SUPPLY_IDN)
 
@@ -67,16 +68,65 @@ def _set(c: Call, fn) -> None:
     b.changed()
 
 
-def _require_remote(c: Call) -> None:
-    if c.context.persona == 'bk8600' and not c.context.bench.load.remote:
-        raise ScpiError(-200, 'not in remote: send SYST:REM first')
+def _register(t: CommandTree, dialect, handlers: dict[str, object]) -> None:
+    """Register every command of a dialect table entry with its persona behaviour.
+
+    Each table field (a :class:`Cmd`, :class:`Setting` or :class:`Switch`) is answered at its
+    ``spec`` by ``handlers[field name]`` (``+ '?'`` for its query); ``also`` adds the
+    persona-only (behaviour, node) pairs. A header already registered is kept (the first wins).
+    """
+    seen = {(c.spec.upper(), c.query) for c in t.commands}
+
+    def add(spec: str, handler, query: bool) -> None:
+        if (spec.upper(), query) not in seen:
+            seen.add((spec.upper(), query))
+            t.add(spec, handler, query=query)
+
+    for f in fields(dialect):
+        entry = getattr(dialect, f.name)
+        if isinstance(entry, Cmd):
+            query = entry.send.split(None, 1)[0].endswith('?')
+            add(entry.spec, handlers[f.name + ('?' if query else '')], query)
+        elif isinstance(entry, Setting | Switch):
+            add(entry.spec, handlers[f.name], False)
+            if entry.query is not None:
+                add(entry.spec, handlers[f.name + '?'], True)
+    for behaviour, node in dialect.also:
+        add(node, handlers[behaviour], behaviour.endswith('?'))
+
+
+def _value_node(target: str, attr: str, lo: float, hi: float, check_set=None, check_get=None):
+    """A setter and a getter of ``bench.<target>.<attr>`` (each may check the call first)."""
+    def set_(c):
+        if check_set is not None:
+            check_set(c)
+        c.nparams(1)
+        v = number(c.params[0], lo, hi)
+        _set(c, lambda b: setattr(getattr(b, target), attr, v))
+
+    def get(c):
+        if check_get is not None:
+            check_get(c)
+        return _fmt(getattr(getattr(c.context.bench, target), attr))
+    return set_, get
+
+
+_FUNC_NAMES = {'CURR': 'CURR', 'CURRENT': 'CURR', 'VOLT': 'VOLT', 'VOLTAGE': 'VOLT',
+               'RES': 'RES', 'RESISTANCE': 'RES', 'POW': 'POW', 'POWER': 'POW'}
+_CHROMA_MODES = ('CCL', 'CCM', 'CCH', 'CRL', 'CRH', 'CVL', 'CVH')
 
 
 def build_load_tree(persona: str) -> CommandTree:
+    """The SCPI persona of a load dialect, derived from its table entry (``LOAD_DIALECTS``)."""
     if persona not in LOAD_IDN:
         raise ValueError(f'unknown load persona {persona!r}; known: {", ".join(LOAD_IDN)}')
+    d = LOAD_DIALECTS[persona]
     t = CommandTree()
     _common(t)
+
+    def require_remote(c: Call) -> None:
+        if d.remote is not None and not c.context.bench.load.remote:
+            raise ScpiError(-200, f'not in remote: send {d.remote.send} first')
 
     def meas_v(c):
         return _fmt(c.context.bench.load_readback()[0])
@@ -95,17 +145,14 @@ def build_load_tree(persona: str) -> CommandTree:
     t.add('FETCh:CURRent[:DC]', meas_i, query=True)
 
     def set_current(c):
-        _require_remote(c)
+        require_remote(c)
         c.nparams(1)
         ld = c.context.bench.load
         a = number(c.params[0], 0.0, ld.range_a, default=0.0)
         _set(c, lambda b: setattr(b.load, 'setpoint_a', a))
 
-    def get_current(c):
-        return _fmt(c.context.bench.load.setpoint_a)
-
     def set_input(c):
-        _require_remote(c)
+        require_remote(c)
         c.nparams(1)
         on = boolean(c.params[0])
         ld = c.context.bench.load
@@ -113,11 +160,8 @@ def build_load_tree(persona: str) -> CommandTree:
             raise ScpiError(-221, f'protection latched ({ld.tripped}): clear it first')
         _set(c, lambda b: setattr(b.load, 'input_on', on))
 
-    def get_input(c):
-        return '1' if c.context.bench.load.input_on else '0'
-
     def set_range(c):
-        _require_remote(c)
+        require_remote(c)
         c.nparams(1)
         a = number(c.params[0], 0.0, c.context.bench.cfg.load_range_max_a)
         rng = 6.0 if a <= 6.0 else 60.0
@@ -128,158 +172,94 @@ def build_load_tree(persona: str) -> CommandTree:
             b.load.setpoint_a = min(b.load.setpoint_a, rng)
         _set(c, apply)
 
-    def get_range(c):
-        return _fmt(c.context.bench.load.range_a)
-
-    def setter(attr, lo, hi, remote=True):
-        def fn(c):
-            if remote:
-                _require_remote(c)
-            c.nparams(1)
-            v = number(c.params[0], lo, hi)
-            _set(c, lambda b: setattr(b.load, attr, v))
-        return fn
-
-    def getter(attr):
-        return lambda c: _fmt(getattr(c.context.bench.load, attr))
-
-    def set_bool(attr):
-        def fn(c):
-            _require_remote(c)
+    def flag(attr):
+        def set_(c):
+            require_remote(c)
             c.nparams(1)
             v = boolean(c.params[0])
             _set(c, lambda b: setattr(b.load, attr, v))
-        return fn
+        return set_, lambda c: '1' if getattr(c.context.bench.load, attr) else '0'
 
-    def clear_prot(c):
-        _set(c, lambda b: setattr(b.load, 'tripped', ''))
+    def value(entry: Setting | None, attr: str, hi: float):
+        return _value_node('load', attr, 0.0, (entry.hi if entry and entry.hi else hi),
+                           check_set=require_remote)
 
-    def mode_cc(c):
-        c.nparams(0)
-        _set(c, lambda b: setattr(b.load, 'mode', 'CURR'))
-
-    def mode_other(name):
+    def set_mode(name):
         def fn(c):
             c.nparams(0)
             _set(c, lambda b: setattr(b.load, 'mode', name))
         return fn
 
     def func(c):
-        _require_remote(c)
+        require_remote(c)
         c.nparams(1)
         u = c.params[0].upper()
-        names = {'CURR': 'CURR', 'CURRENT': 'CURR', 'VOLT': 'VOLT', 'VOLTAGE': 'VOLT',
-                 'RES': 'RES', 'RESISTANCE': 'RES', 'POW': 'POW', 'POWER': 'POW'}
-        if u not in names:
+        if u not in _FUNC_NAMES:
             raise ScpiError(-224, u[:20])
-        _set(c, lambda b: setattr(b.load, 'mode', names[u]))
+        _set(c, lambda b: setattr(b.load, 'mode', _FUNC_NAMES[u]))
 
-    def get_mode(c):
-        return c.context.bench.load.mode
+    def ranged_mode(c):
+        c.nparams(1)
+        u = c.params[0].upper()
+        if u not in _CHROMA_MODES:
+            raise ScpiError(-224, u)
 
-    cur = '[:SOURce]:CURRent'
-    if persona == 'n3300a':
-        t.add('MODE:CURRent', mode_cc)
-        t.add('MODE:VOLTage', mode_other('VOLT'))
-        t.add('MODE:RESistance', mode_other('RES'))
-        t.add('MODE', get_mode, query=True)
-        t.add(cur + ':RANGe', set_range)
-        t.add(cur + ':RANGe', get_range, query=True)
-        t.add(cur + ':PROTection[:LEVel]', setter('prot_current_a', 0.0, 66.0))
-        t.add(cur + ':PROTection[:LEVel]', getter('prot_current_a'), query=True)
-        t.add(cur + ':PROTection:STATe', set_bool('prot_enabled'))
-        t.add(cur + '[:LEVel][:IMMediate][:AMPLitude]', set_current)
-        t.add(cur + '[:LEVel][:IMMediate][:AMPLitude]', get_current, query=True)
-        t.add('INPut[:STATe]', set_input)
-        t.add('INPut[:STATe]', get_input, query=True)
-        t.add('INPut:PROTection:CLEar', clear_prot)
-    elif persona == 'dl3000':
-        t.add('[:SOURce]:FUNCtion', func)
-        t.add('[:SOURce]:FUNCtion', get_mode, query=True)
-        t.add(cur + ':RANGe', set_range)
-        t.add(cur + ':RANGe', get_range, query=True)
-        t.add(cur + ':VON', setter('von_v', 0.0, 150.0))
-        t.add(cur + ':VON', getter('von_v'), query=True)
-        t.add(cur + ':VLIMit', setter('vlim_v', 0.0, 155.0))
-        t.add(cur + ':VLIMit', getter('vlim_v'), query=True)
-        t.add(cur + '[:LEVel][:IMMediate]', set_current)
-        t.add(cur + '[:LEVel][:IMMediate]', get_current, query=True)
-        t.add('[:SOURce]:INPut[:STATe]', set_input)
-        t.add('[:SOURce]:INPut[:STATe]', get_input, query=True)
-        t.add('[:SOURce]:SENSe', lambda c: None)
-    elif persona == 'sdl1000x':
-        t.add('[:SOURce]:FUNCtion', func)
-        t.add('[:SOURce]:FUNCtion', get_mode, query=True)
-        t.add(cur + ':IRANGe', set_range)
-        t.add(cur + ':IRANGe', get_range, query=True)
-        t.add(cur + ':PROTection:STATe', set_bool('prot_enabled'))
-        t.add(cur + ':PROTection:LEVel', setter('prot_current_a', 0.0, 66.0))
-        t.add(cur + ':PROTection:LEVel', getter('prot_current_a'), query=True)
-        t.add(cur + '[:LEVel][:IMMediate]', set_current)
-        t.add(cur + '[:LEVel][:IMMediate]', get_current, query=True)
-        t.add('[:SOURce]:INPut[:STATe]', set_input)
-        t.add('[:SOURce]:INPut[:STATe]', get_input, query=True)
-        t.add('[:SOURce]:EXTernal:INPUT[:STATe]', set_bool('ext_enabled'))
-        t.add('[:SOURce]:EXTernal:INPUT[:STATe]',
-              lambda c: '1' if c.context.bench.load.ext_enabled else '0', query=True)
-    elif persona == 'bk8600':
-        def remote(on):
-            def fn(c):
-                c.nparams(0)
-                _set(c, lambda b: setattr(b.load, 'remote', on))
-            return fn
-        t.add('SYSTem:REMote', remote(True))
-        t.add('SYSTem:LOCal', remote(False))
-        t.add('[:SOURce]:FUNCtion', func)
-        t.add('[:SOURce]:FUNCtion', get_mode, query=True)
-        t.add(cur + ':PROTection[:LEVel]', setter('prot_current_a', 0.0, 66.0))
-        t.add(cur + ':PROTection[:LEVel]', getter('prot_current_a'), query=True)
-        t.add(cur + ':PROTection:STATe', set_bool('prot_enabled'))
-        t.add('[:SOURce]:VOLTage:ON', setter('von_v', 0.0, 150.0))
-        t.add('[:SOURce]:VOLTage:ON', getter('von_v'), query=True)
-        t.add(cur + '[:LEVel][:IMMediate]', set_current)
-        t.add(cur + '[:LEVel][:IMMediate]', get_current, query=True)
-        t.add('[:SOURce]:INPut[:STATe]', set_input)
-        t.add('[:SOURce]:INPut[:STATe]', get_input, query=True)
-    elif persona == 'chroma63600':
-        def chan(c):
-            c.nparams(1)
-            n = int(number(c.params[0], 1, 1))
-            c.context.channel = n
+        def apply(b):
+            b.load.mode = 'CURR' if u.startswith('CC') else u
+            b.load.chroma_mode = u
+            b.load.range_a = d.low_range_a if u == 'CCL' else min(60.0, b.cfg.load_range_max_a)
+            b.load.setpoint_a = min(b.load.setpoint_a, b.load.range_a)
+        _set(c, apply)
 
-        def mode(c):
-            c.nparams(1)
-            u = c.params[0].upper()
-            if u not in ('CCL', 'CCM', 'CCH', 'CRL', 'CRH', 'CVL', 'CVH'):
-                raise ScpiError(-224, u)
+    def remote(on):
+        def fn(c):
+            c.nparams(0)
+            _set(c, lambda b: setattr(b.load, 'remote', on))
+        return fn
 
-            def apply(b):
-                b.load.mode = 'CURR' if u.startswith('CC') else u
-                b.load.chroma_mode = u
-                b.load.range_a = 6.0 if u == 'CCL' else min(60.0, b.cfg.load_range_max_a)
-                b.load.setpoint_a = min(b.load.setpoint_a, b.load.range_a)
-            _set(c, apply)
+    def select(c):
+        c.nparams(1)
+        c.context.channel = int(number(c.params[0], 1, d.select.hi or 1))
 
-        t.add('CHANnel[:LOAD]', chan)
-        t.add('CHANnel[:LOAD]', lambda c: str(c.context.channel), query=True)
-        t.add('MODE', mode)
-        t.add('MODE', lambda c: getattr(c.context.bench.load, 'chroma_mode', 'CCH'), query=True)
-        t.add('CURRent:STATic:L1', set_current)
-        t.add('CURRent:STATic:L1', get_current, query=True)
-        t.add('LOAD[:STATe]', set_input)
-        t.add('LOAD[:STATe]', get_input, query=True)
-        t.add('LOAD:PROTection',
-              lambda c: '0' if not c.context.bench.load.tripped else '1', query=True)
-        t.add('LOAD:PROTection:CLEar', clear_prot)
-        t.add('CONFigure:VOLTage:ON', setter('von_v', 0.0, 80.0, remote=False))
-        t.add('CONFigure:VOLTage:ON', getter('von_v'), query=True)
+    if d.low_range_a is not None:       # the mode names the range (Chroma CCL / CCH)
+        cc_mode = ranged_mode
+        cc_mode_q = lambda c: getattr(c.context.bench.load, 'chroma_mode', 'CCH')  # noqa: E731
+    else:                               # FUNC CURR, or a MODE:CURR node
+        cc_mode = func if len(d.cc_mode.send.split()) > 1 else set_mode('CURR')
+        cc_mode_q = lambda c: c.context.bench.load.mode  # noqa: E731
+    prot, prot_q = value(d.protection, 'prot_current_a', 66.0)
+    uv, uv_q = value(d.undervoltage, 'von_v', 150.0)
+    ov, ov_q = value(d.overvoltage, 'vlim_v', 155.0)
+    prot_enable, _ = flag('prot_enabled')
+    analog, analog_q = flag('ext_enabled')
+    handlers = {
+        'remote': remote(True), 'local': remote(False),
+        'select': select, 'select?': lambda c: str(c.context.channel),
+        'cc_mode': cc_mode, 'cc_mode_query?': cc_mode_q,
+        'mode VOLT': set_mode('VOLT'), 'mode RES': set_mode('RES'),
+        'current': set_current, 'current?': lambda c: _fmt(c.context.bench.load.setpoint_a),
+        'input': set_input, 'input?': lambda c: '1' if c.context.bench.load.input_on else '0',
+        'meas_volt?': meas_v, 'meas_curr?': meas_i,
+        'range': set_range, 'range?': lambda c: _fmt(c.context.bench.load.range_a),
+        'protection': prot, 'protection?': prot_q, 'protection_enable': prot_enable,
+        'undervoltage': uv, 'undervoltage?': uv_q, 'overvoltage': ov, 'overvoltage?': ov_q,
+        'clear_protection': lambda c: _set(c, lambda b: setattr(b.load, 'tripped', '')),
+        'protection_query?': lambda c: '1' if c.context.bench.load.tripped else '0',
+        'analog': analog, 'analog?': analog_q,
+        'ignore': lambda c: None,
+    }
+    _register(t, d, handlers)
     return t
 
 
 # ------------------------------------------------------------------------------------ supply
 
 
-def build_supply_tree() -> CommandTree:
+def build_supply_tree(persona: str | None = None) -> CommandTree:
+    """The SCPI persona of a supply dialect, derived from its table entry (``SUPPLY_DIALECTS``);
+    ``None``: one that answers every supply dialect's commands."""
+    if persona is not None and persona not in SUPPLY_IDN:
+        raise ValueError(f'unknown supply persona {persona!r}; known: {", ".join(SUPPLY_IDN)}')
     t = CommandTree()
     _common(t)
 
@@ -292,20 +272,6 @@ def build_supply_tree() -> CommandTree:
             n = int(p[2:])
         if n != 1:
             raise ScpiError(-222, f'channel {n} (this supply has channel 1 only)')
-
-    def setter(attr, lo, hi):
-        def fn(c):
-            check_channel(c)
-            c.nparams(1)
-            v = number(c.params[0], lo, hi)
-            _set(c, lambda b: setattr(b.supply, attr, v))
-        return fn
-
-    def getter(attr):
-        def fn(c):
-            check_channel(c)
-            return _fmt(getattr(c.context.bench.supply, attr))
-        return fn
 
     def output(c):
         c.nparams(1, 2)
@@ -343,22 +309,21 @@ def build_supply_tree() -> CommandTree:
         c.nparams(1)
         check_channel(c, 0)
 
-    src = '[:SOURce#]'
-    t.add(src + ':VOLTage:PROTection[:LEVel]', setter('ovp_v', 0.0, 66.0))
-    t.add(src + ':VOLTage:PROTection[:LEVel]', getter('ovp_v'), query=True)
-    t.add(src + ':VOLTage:PROTection:STATe', lambda c: None)
-    t.add(src + ':VOLTage[:LEVel][:IMMediate][:AMPLitude]', setter('voltage_v', 0.0, 60.0))
-    t.add(src + ':VOLTage[:LEVel][:IMMediate][:AMPLitude]', getter('voltage_v'), query=True)
-    t.add(src + ':CURRent[:LEVel][:IMMediate][:AMPLitude]', setter('current_a', 0.0, 10.0))
-    t.add(src + ':CURRent[:LEVel][:IMMediate][:AMPLitude]', getter('current_a'), query=True)
-    t.add('OUTPut[:STATe]', output)
-    t.add('OUTPut[:STATe]', output_q, query=True)
-    t.add('OUTPut:PROTection:CLEar', lambda c: _set(c, lambda b: setattr(b.supply, 'tripped', '')))
-    t.add('INSTrument:NSELect', nsel)
-    t.add('INSTrument:NSELect', lambda c: '1', query=True)
-    t.add('INSTrument[:SELect]', inst_sel)
-    t.add('MEASure[:SCALar]:VOLTage[:DC]', meas(0), query=True)
-    t.add('MEASure[:SCALar]:CURRent[:DC]', meas(1), query=True)
+    for d in ([SUPPLY_DIALECTS[persona]] if persona else
+              [SUPPLY_DIALECTS[k] for k in SUPPLY_PERSONAS]):
+        volt, volt_q = _value_node('supply', 'voltage_v', 0.0, d.voltage.hi or 60.0,
+                                   check_channel, check_channel)
+        curr, curr_q = _value_node('supply', 'current_a', 0.0, d.current.hi or 10.0,
+                                   check_channel, check_channel)
+        ovp, ovp_q = _value_node('supply', 'ovp_v', 0.0, d.ovp.hi or 66.0,
+                                   check_channel, check_channel)
+        _register(t, d, {
+            'select': nsel, 'select?': lambda c: '1', 'select by name': inst_sel,
+            'voltage': volt, 'voltage?': volt_q, 'current': curr, 'current?': curr_q,
+            'ovp': ovp, 'ovp?': ovp_q, 'ovp_enable': lambda c: None,
+            'output': output, 'output?': output_q, 'meas_volt?': meas(0), 'meas_curr?': meas(1),
+            'clear_protection': lambda c: _set(c, lambda b: setattr(b.supply, 'tripped', '')),
+        })
     return t
 
 

@@ -25,6 +25,7 @@ from .frontends import (LOAD_IDN, SUPPLY_IDN, BK8500Frontend, Instrument, build_
                         build_daq_tree, build_load_tree, build_logger_tree, build_supply_tree,
                         make_scpi_session)
 from ..drivers.bk8500 import FRAME_LEN, START
+from ..drivers.scpi_load import LOAD_DIALECTS
 
 HOST = '127.0.0.1'
 
@@ -90,7 +91,7 @@ class EmulatorServer:
                                             latency_s=latency.get(name, 0.0))
         self.set_load_persona(load_persona)
         sup = Instrument(bench, SUPPLY_IDN[supply_persona], self, 'supply', supply_persona)
-        self.endpoints['supply'].session = make_scpi_session(build_supply_tree(), sup)
+        self.endpoints['supply'].session = make_scpi_session(build_supply_tree(supply_persona), sup)
         daq = Instrument(bench, 'HAIL,EMU-DAQ,HAILEMU10,1.0', self, 'daq', 'daq')
         self.endpoints['daq'].session = make_scpi_session(build_daq_tree(), daq)
         log = Instrument(bench, 'HAIL,EMU-LOGGER,HAILEMU11,1.0', self, 'logger', 'logger')
@@ -110,7 +111,8 @@ class EmulatorServer:
         inst = Instrument(self.bench, LOAD_IDN[persona], self, 'load', persona)
         self.endpoints['load'].session = make_scpi_session(tree, inst)
         self.load_persona = persona
-        self.bench.load.ext_always = persona == 'n3300a'   # 6060B rear input always sums
+        # the 6060B's rear programming input always sums with the setpoint
+        self.bench.load.ext_always = LOAD_DIALECTS[persona].analog_always_on
         self.bench.changed()
 
     def _listen(self, ep: Endpoint) -> None:
