@@ -65,10 +65,22 @@ class DCLoad(abc.ABC):
     @abc.abstractmethod
     def measure(self) -> Measurement: ...
 
+    # one I/O period, split as ros2_control's hardware interface splits it: write() puts the
+    # period's command out, read() returns the period's readback. A driver whose instrument
+    # answers both in one round trip sends the readback request with the command in write()
+    # and takes the reply in read() (the bytes on the wire are those of set_and_measure).
+    def write(self, current_a: float) -> None:
+        """The period's current command."""
+        self.set_current(current_a)
+
+    def read(self) -> Measurement:
+        """The period's readback (after :meth:`write`)."""
+        return self.measure()
+
     def set_and_measure(self, current_a: float) -> Measurement:
         """Set the current and read the pack back, in one round trip where the instrument can."""
-        self.set_current(current_a)
-        return self.measure()
+        self.write(current_a)
+        return self.read()
 
     @abc.abstractmethod
     def drain_errors(self) -> list[tuple[int, str]]: ...
@@ -121,7 +133,16 @@ class AnalogIO(abc.ABC):
     def write_and_read(self, channel: int, volts: float,
                        ai_channels: tuple[int, ...]) -> tuple[float, ...]:
         """Write one output and sample inputs; one round trip where the board allows."""
+        self.start_write_and_read(channel, volts, ai_channels)
+        return self.finish_read(ai_channels)
+
+    def start_write_and_read(self, channel: int, volts: float,
+                             ai_channels: tuple[int, ...]) -> None:
+        """The write half of :meth:`write_and_read` (a board may send the sampling request
+        with it); :meth:`finish_read` takes the samples."""
         self.write_ao(channel, volts)
+
+    def finish_read(self, ai_channels: tuple[int, ...]) -> tuple[float, ...]:
         return self.read_ai(ai_channels)
 
     def safe_state(self) -> list[str]:
@@ -134,3 +155,39 @@ class AnalogIO(abc.ABC):
 class TemperatureSensor(abc.ABC):
     @abc.abstractmethod
     def read_c(self) -> float: ...
+
+
+class EmulatorControl(abc.ABC):
+    """The bench emulator's own control endpoint (never a real instrument): lockstep time and
+    the emulator's saved state."""
+
+    @abc.abstractmethod
+    def set_time(self, t_s: float) -> float:
+        """Move the emulator's time to ``t_s`` (lockstep); returns the time it reports after."""
+
+    @abc.abstractmethod
+    def get_state(self) -> str:
+        """The emulator's state blob (checked readable)."""
+
+    @abc.abstractmethod
+    def set_state(self, blob: str) -> float:
+        """Continue from a blob of :meth:`get_state`; returns the emulator time after it, and
+        raises if the emulator reported an error taking it."""
+
+    @abc.abstractmethod
+    def close(self) -> None: ...
+
+
+class IndependentLogger(abc.ABC):
+    """A data logger on the test pack, independent of the bridge's instruments."""
+
+    @abc.abstractmethod
+    def count(self) -> int:
+        """Samples taken so far."""
+
+    @abc.abstractmethod
+    def latest(self, n: int) -> list[tuple[float, float, float, float]]:
+        """The last ``n`` samples, oldest first: (t_s, V, I, T)."""
+
+    @abc.abstractmethod
+    def close(self) -> None: ...

@@ -60,6 +60,7 @@ class ScpiDaq(AnalogIO):
     def __init__(self, link: ScpiLink, *, ao_range_v: tuple[float, float] = (-10.0, 10.0)):
         self.link = link
         self.ao_range_v = ao_range_v
+        self._pending = ''
 
     def identify(self) -> str:
         return self.link.query('*IDN?')
@@ -77,10 +78,13 @@ class ScpiDaq(AnalogIO):
         msg = 'AIN? ' + ','.join(str(c) for c in channels)
         return tuple(self.link.query_floats(msg, len(channels)))
 
-    def write_and_read(self, channel: int, volts: float,
-                       ai_channels: tuple[int, ...]) -> tuple[float, ...]:
-        msg = self._ao(channel, volts) + ';:AIN? ' + ','.join(str(c) for c in ai_channels)
-        return tuple(self.link.query_floats(msg, len(ai_channels)))
+    def start_write_and_read(self, channel: int, volts: float,
+                             ai_channels: tuple[int, ...]) -> None:
+        self._pending = self._ao(channel, volts) + ';:AIN? ' + ','.join(str(c) for c in ai_channels)
+        self.link.write(self._pending)
+
+    def finish_read(self, ai_channels: tuple[int, ...]) -> tuple[float, ...]:
+        return tuple(self.link.read_floats(self._pending, len(ai_channels)))
 
     def drain_errors(self) -> list[tuple[int, str]]:
         return self.link.drain_errors()
@@ -168,9 +172,13 @@ class AnalogLoad(DCLoad):
     def measure(self) -> Measurement:
         return self._split(self.aio.read_ai(self._ai))
 
-    def set_and_measure(self, current_a: float) -> Measurement:
+    def write(self, current_a: float) -> None:
+        """The programming voltage, sampling Vmon (and ``extra_ai``) in the same round trip."""
         self.last_vprgm = self.trims.vprgm(current_a)
-        return self._split(self.aio.write_and_read(self.ao_channel, self.last_vprgm, self._ai))
+        self.aio.start_write_and_read(self.ao_channel, self.last_vprgm, self._ai)
+
+    def read(self) -> Measurement:
+        return self._split(self.aio.finish_read(self._ai))
 
     def drain_errors(self) -> list[tuple[int, str]]:
         return self.scpi.drain_errors()

@@ -40,6 +40,10 @@ class ScpiLink:
 
     def query(self, msg: str) -> str:
         self.write(msg)
+        return self.read_reply(msg)
+
+    def read_reply(self, msg: str) -> str:
+        """The reply to ``msg``, written before (by :meth:`write`)."""
         raw = self.transport.read_until(self.read_term)
         try:
             return raw[: -len(self.read_term)].decode('ascii').strip()
@@ -48,7 +52,12 @@ class ScpiLink:
                                 f'{raw[:60]!r}') from exc
 
     def query_floats(self, msg: str, count: int | None = None) -> list[float]:
-        reply = self.query(msg)
+        self.write(msg)
+        return self.read_floats(msg, count)
+
+    def read_floats(self, msg: str, count: int | None = None) -> list[float]:
+        """The numbers replying to ``msg``, written before (by :meth:`write`)."""
+        reply = self.read_reply(msg)
         parts = [p for p in re.split(r'[;,]', reply)]
         try:
             values = [float(p) for p in parts]
