@@ -2,7 +2,8 @@
 
 Loading and error formatting are :mod:`hail_msgs_py.configio`'s (errors name the key). A resource can
 be a VISA resource string, a pyserial URL (BK 8500), or ``emulator:<endpoint>[:tcp|:pty]``,
-resolved against the endpoints the bench emulator printed (its ``--ready-file``).
+resolved against the endpoints the bench emulator printed (its ``--ready-file``). The load
+driver and the dialects are names in :mod:`hail_hw_bridge.drivers.registry`.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from hail_msgs_py.configio import read_yaml, resolve_config, validate
+
+from .drivers.registry import LOAD_DIALECTS, LOAD_DRIVERS, SUPPLY_DIALECTS
 
 
 class _Strict(BaseModel):
@@ -31,9 +34,14 @@ class AnalogSection(_Strict):
     vmon_offset_v: float = 0.0
 
 
+def _registered(registry):
+    """A validator: the value is a key of ``registry`` (the error names the valid keys)."""
+    return lambda cls, v: registry.check(v)
+
+
 class LoadSection(_Strict):
-    driver: Literal['scpi', 'bk8500', 'analog']
-    dialect: Literal['n3300a', 'hp6060b', 'dl3000', 'sdl1000x', 'bk8600', 'chroma63600'] = 'n3300a'
+    driver: str = Field(description=f'one of: {", ".join(LOAD_DRIVERS)}')
+    dialect: str = Field('n3300a', description=f'SCPI dialect, one of: {", ".join(LOAD_DIALECTS)}')
     resource: str
     timeout_s: float = Field(0.5, gt=0, le=30)
     channel: int = Field(1, ge=1)
@@ -46,6 +54,9 @@ class LoadSection(_Strict):
     overvoltage_v: float | None = Field(None, gt=0)
     analog: AnalogSection | None = None
 
+    _driver = field_validator('driver')(classmethod(_registered(LOAD_DRIVERS)))
+    _dialect = field_validator('dialect')(classmethod(_registered(LOAD_DIALECTS)))
+
     @model_validator(mode='after')
     def _analog(self):
         if (self.driver == 'analog') != (self.analog is not None):
@@ -54,13 +65,15 @@ class LoadSection(_Strict):
 
 
 class SupplySection(_Strict):
-    dialect: Literal['generic', 'e36xx', 'dp800'] = 'generic'
+    dialect: str = Field('generic', description=f'one of: {", ".join(SUPPLY_DIALECTS)}')
     resource: str
     timeout_s: float = Field(0.5, gt=0, le=30)
     channel: int = Field(1, ge=1)
     voltage_v: float = Field(21.0, gt=0, description='CV set point above the pack')
     current_a: float = Field(3.0, ge=0, description='the seed I_dc_supply (Kenwood at 3 A)')
     ovp_v: float | None = Field(21.5, gt=0)
+
+    _dialect = field_validator('dialect')(classmethod(_registered(SUPPLY_DIALECTS)))
 
 
 class TemperatureSection(_Strict):
