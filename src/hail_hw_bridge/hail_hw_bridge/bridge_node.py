@@ -189,8 +189,7 @@ class BridgeNode:
             try:
                 self._restore(self.p['restore_from'])
             except Exception as exc:  # noqa: BLE001 - not continuing from a wrong state: safe state
-                problems = self.core.safe_state()
-                self.core.state = 'inactive'
+                problems = self.core.abandon_activation()
                 self.log.error(f'restore from {self.p["restore_from"]} failed: {exc}')
                 self._emit('HAIL_BRIDGE_RESTORE_FAILED', {'snapshot': self.p['restore_from'],
                                                           'error': str(exc),

@@ -1,81 +1,75 @@
-"""Build the instruments of a bench file (drivers + transports) for :class:`BridgeCore`."""
+"""Build the instruments of a bench file (drivers + transports) for :class:`BridgeCore`.
+
+The load driver is looked up by name (``load.driver``) in the registry
+(:data:`hail_hw_bridge.drivers.registry.LOAD_DRIVERS`), the dialects likewise; nothing here
+knows one driver from another.
+"""
 
 from __future__ import annotations
 
 from ..config import BenchFile, resolve_resource
-from ..drivers.analog import LM35, AnalogLoad, AnalogTrims, ScpiDaq
-from ..drivers.bk8500 import BK8500Load
+from ..drivers.analog import LM35, ScpiDaq
+from ..drivers.emulator_control import ScpiEmulatorControl
+from ..drivers.logger import ScpiLogger
+from ..drivers.registry import LOAD_DRIVERS, build_supply
 from ..drivers.scpi import ScpiLink
-from ..drivers.scpi_load import ScpiLoad
-from ..drivers.scpi_supply import ScpiSupply
 from ..errors import InstrumentError
-from ..transport import SerialTransport, VisaTransport
-from .bridge_core import Instruments
-from .command import seed_upper_limit
+from ..transport import ByteTransport, SerialTransport, VisaTransport
+from .session import Instruments
+
+
+class _Opener:
+    """Opens the transports of one build (resolving ``emulator:`` resources); remembers them
+    so that a failed build closes what it opened."""
+
+    def __init__(self, endpoints: dict | None):
+        self.endpoints = endpoints
+        self.opened: list[ByteTransport] = []
+        self.daqs: dict[str, ScpiDaq] = {}
+
+    def visa(self, resource: str, timeout_s: float) -> ScpiLink:
+        t = VisaTransport(resolve_resource(resource, self.endpoints), timeout_s=timeout_s)
+        self.opened.append(t)
+        return ScpiLink(t)
+
+    def serial(self, resource: str, *, baud_rate: int, timeout_s: float) -> ByteTransport:
+        t = SerialTransport(resolve_resource(resource, self.endpoints), baud_rate=baud_rate,
+                            timeout_s=timeout_s)
+        self.opened.append(t)
+        return t
+
+    def daq(self, resource: str, timeout_s: float) -> ScpiDaq:
+        if resource not in self.daqs:
+            self.daqs[resource] = ScpiDaq(self.visa(resource, timeout_s))
+        return self.daqs[resource]
+
+    def close(self) -> None:
+        for t in self.opened:
+            t.close()
 
 
 def build_instruments(bench: BenchFile, endpoints: dict | None = None,
                       lockstep: bool = False) -> Instruments:
-    opened: list = []
-
-    def visa(res: str, timeout_s: float) -> ScpiLink:
-        t = VisaTransport(resolve_resource(res, endpoints), timeout_s=timeout_s)
-        opened.append(t)
-        return ScpiLink(t)
-
+    opener = _Opener(endpoints)
     try:
-        ld = bench.load
-        daq_links: dict[str, ScpiDaq] = {}
-        temp_from_extra = None
-        if ld.driver == 'bk8500':
-            t = SerialTransport(resolve_resource(ld.resource, endpoints), baud_rate=ld.baud_rate,
-                                timeout_s=ld.timeout_s)
-            opened.append(t)
-            load = BK8500Load(t, address=ld.address)
-        else:
-            scpi = ScpiLoad(visa(ld.resource, ld.timeout_s), ld.dialect, channel=ld.channel,
-                            measure_current=ld.measure_current)
-            if ld.driver == 'scpi':
-                load = scpi
-            else:
-                a = ld.analog
-                daq = ScpiDaq(visa(a.daq_resource, ld.timeout_s))
-                daq_links[a.daq_resource] = daq
-                supply_a = bench.supply.current_a if bench.supply else 0.0
-                upper = ld.range_a or bench.command.load_upper_limit_a or seed_upper_limit(supply_a)
-                trims = AnalogTrims(
-                    icmd2vprgm_gain=a.icmd2vprgm_gain or 10.0 / upper / 1.012,
-                    vprgm_offset_v=a.vprgm_offset_v, vmon2vpack_gain=a.vmon2vpack_gain,
-                    vmon_offset_v=a.vmon_offset_v)
-                tcfg = bench.temperature
-                extra = ()
-                if tcfg.source == 'analog' and (tcfg.daq_resource in (None, a.daq_resource)):
-                    extra = (tcfg.channel,)
-                    temp_from_extra = 0
-                load = AnalogLoad(scpi, daq, ao_channel=a.ao_channel, vmon_channel=a.vmon_channel,
-                                  trims=trims, extra_ai=extra)
-        supply = None
-        if bench.supply is not None:
-            s = bench.supply
-            supply = ScpiSupply(visa(s.resource, s.timeout_s), s.dialect, channel=s.channel)
+        built = LOAD_DRIVERS[bench.load.driver](bench, opener)
+        supply = build_supply(bench, opener)
         temperature = None
         tcfg = bench.temperature
-        if tcfg.source == 'analog' and temp_from_extra is None:
+        if tcfg.source == 'analog' and built.temp_from_extra is None:
             res = tcfg.daq_resource
             if res is None:
                 raise InstrumentError('temperature.daq_resource is needed unless the load is '
                                       'analog-programmed on the same DAQ')
-            daq = daq_links.get(res) or ScpiDaq(visa(res, 0.5))
-            temperature = LM35(daq, tcfg.channel, volts_per_c=tcfg.volts_per_c,
+            temperature = LM35(opener.daq(res, 0.5), tcfg.channel, volts_per_c=tcfg.volts_per_c,
                                offset_c=tcfg.offset_c)
-        logger = visa(bench.logger.resource, 1.0) if bench.logger else None
-        control = (visa(bench.emulator_control, 2.0)
+        logger = ScpiLogger(opener.visa(bench.logger.resource, 1.0)) if bench.logger else None
+        control = (ScpiEmulatorControl(opener.visa(bench.emulator_control, 2.0))
                    if (bench.emulator_control and lockstep) else None)
-        return Instruments(load=load, supply=supply, temperature=temperature,
-                           temp_from_extra=temp_from_extra,
+        return Instruments(load=built.load, supply=supply, temperature=temperature,
+                           temp_from_extra=built.temp_from_extra,
                            temp_volts_per_c=tcfg.volts_per_c, temp_offset_c=tcfg.offset_c,
                            logger=logger, control=control)
     except Exception:
-        for t in opened:
-            t.close()
+        opener.close()
         raise

@@ -1,0 +1,68 @@
+"""The bridge's settings (from a bench file), shared by the safety chain and the session."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..interfaces import LoadLimits, SupplyLimits
+from .command import seed_upper_limit
+from .protection import VoltageLimits
+
+LOCKSTEP_WATCHDOG_S = 2.0
+
+
+@dataclass
+class CoreSettings:
+    io_period_s: float = 0.001
+    median_window: int = 15
+    watchdog_periods: int = 50
+    min_test_current_a: float = 0.0
+    max_test_current_a: float = 3.0
+    slew_a_per_s: float = 1000.0
+    quantum_a: float = 0.0
+    load_upper_limit_a: float | None = None
+    load_limits: LoadLimits = field(default_factory=LoadLimits)
+    supply_limits: SupplyLimits | None = None
+    voltage_limits: VoltageLimits = field(default_factory=VoltageLimits)
+    trip_c: float = 45.0
+    warn_c: float = 40.0
+    temp_debounce: int = 3
+    temp_every_n: int = 10
+    current_gain_tol: float = 0.045
+    current_abs_tol_a: float = 0.05
+    current_debounce: int = 50
+    stuck_periods: int = 200
+    lockstep: bool = False
+    first_command_timeout_s: float = 30.0
+
+    @classmethod
+    def from_bench(cls, bench, lockstep: bool = False,
+                   io_period_s: float | None = None) -> 'CoreSettings':
+        """``io_period_s``: the trial's I/O period when known (the bench file's otherwise); the
+        watchdog counts periods of it."""
+        c, lim, t = bench.command, bench.limits, bench.temperature
+        supply_a = bench.supply.current_a if bench.supply else 0.0
+        upper = c.load_upper_limit_a or seed_upper_limit(supply_a)
+        ld = bench.load
+        period = io_period_s or bench.io_period_s
+        wd = bench.watchdog_periods
+        if lockstep:
+            # lockstep runs in sim time: the sim may legitimately pause in wall time (a snapshot,
+            # a slow step); the watchdog then only catches a sim that is gone (2 s of wall time)
+            wd = max(wd, int(round(LOCKSTEP_WATCHDOG_S / period)))
+        return cls(
+            io_period_s=period, median_window=bench.median_window,
+            watchdog_periods=wd,
+            min_test_current_a=c.min_test_current_a, max_test_current_a=c.max_test_current_a,
+            slew_a_per_s=c.slew_a_per_s, quantum_a=c.quantum_a, load_upper_limit_a=upper,
+            load_limits=LoadLimits(current_range_a=ld.range_a or upper,
+                                   current_protection_a=ld.protection_a,
+                                   undervoltage_v=ld.undervoltage_v, overvoltage_v=ld.overvoltage_v),
+            supply_limits=(SupplyLimits(bench.supply.voltage_v, bench.supply.current_a,
+                                        bench.supply.ovp_v) if bench.supply else None),
+            voltage_limits=VoltageLimits(lim.fault_low_v, lim.warn_low_v, lim.warn_high_v,
+                                         lim.fault_high_v, lim.debounce),
+            trip_c=t.trip_c, warn_c=t.warn_c, temp_debounce=t.debounce,
+            temp_every_n=t.every_n_periods, current_gain_tol=lim.current_gain_tol,
+            current_abs_tol_a=lim.current_abs_tol_a, current_debounce=lim.current_debounce,
+            stuck_periods=lim.stuck_periods, lockstep=lockstep)
