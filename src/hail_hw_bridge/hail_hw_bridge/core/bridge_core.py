@@ -102,6 +102,8 @@ class BridgeCore:
     def configure(self) -> None:
         """Open/identify the instruments, drive them to zero, write and read back the limits."""
         with self.lock:
+            if BridgeState.INACTIVE not in TRANSITIONS[self._state]:
+                raise RuntimeError(f'configure from state {self._state.value!r}')
             self.trip = None
             self.chain = self._new_chain()
             try:

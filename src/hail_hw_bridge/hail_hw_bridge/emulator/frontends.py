@@ -19,8 +19,8 @@ import zlib
 from dataclasses import fields
 
 from ..drivers import bk8500 as bk
-from ..drivers.scpi_load import LOAD_DIALECTS
-from ..drivers.scpi_supply import SUPPLY_DIALECTS
+from ..drivers.scpi_load import LOAD_DIALECTS, LoadDialect
+from ..drivers.scpi_supply import SUPPLY_DIALECTS, SupplyDialect
 from ..drivers.table import Cmd, Setting, Switch
 from .bench import Bench, describe_state
 from .scpi_parser import Call, CommandTree, ErrorQueue, ScpiError, ScpiSession, boolean, number
@@ -116,11 +116,15 @@ _FUNC_NAMES = {'CURR': 'CURR', 'CURRENT': 'CURR', 'VOLT': 'VOLT', 'VOLTAGE': 'VO
 _CHROMA_MODES = ('CCL', 'CCM', 'CCH', 'CRL', 'CRH', 'CVL', 'CVH')
 
 
-def build_load_tree(persona: str) -> CommandTree:
-    """The SCPI persona of a load dialect, derived from its table entry (``LOAD_DIALECTS``)."""
-    if persona not in LOAD_IDN:
+def build_load_tree(persona: str | LoadDialect) -> CommandTree:
+    """The SCPI persona of a load dialect, derived from its table entry (a name in
+    ``LOAD_DIALECTS``, or an entry itself)."""
+    if isinstance(persona, LoadDialect):
+        d = persona
+    elif persona in LOAD_IDN:
+        d = LOAD_DIALECTS[persona]
+    else:
         raise ValueError(f'unknown load persona {persona!r}; known: {", ".join(LOAD_IDN)}')
-    d = LOAD_DIALECTS[persona]
     t = CommandTree()
     _common(t)
 
@@ -184,10 +188,11 @@ def build_load_tree(persona: str) -> CommandTree:
         return _value_node('load', attr, 0.0, (entry.hi if entry and entry.hi else hi),
                            check_set=require_remote)
 
-    def set_mode(name):
+    def fixed(attr, value):
+        """A command without parameters that sets ``bench.load.<attr>`` to ``value``."""
         def fn(c):
             c.nparams(0)
-            _set(c, lambda b: setattr(b.load, 'mode', name))
+            _set(c, lambda b: setattr(b.load, attr, value))
         return fn
 
     def func(c):
@@ -211,12 +216,6 @@ def build_load_tree(persona: str) -> CommandTree:
             b.load.setpoint_a = min(b.load.setpoint_a, b.load.range_a)
         _set(c, apply)
 
-    def remote(on):
-        def fn(c):
-            c.nparams(0)
-            _set(c, lambda b: setattr(b.load, 'remote', on))
-        return fn
-
     def select(c):
         c.nparams(1)
         c.context.channel = int(number(c.params[0], 1, d.select.hi or 1))
@@ -225,7 +224,7 @@ def build_load_tree(persona: str) -> CommandTree:
         cc_mode = ranged_mode
         cc_mode_q = lambda c: getattr(c.context.bench.load, 'chroma_mode', 'CCH')  # noqa: E731
     else:                               # FUNC CURR, or a MODE:CURR node
-        cc_mode = func if len(d.cc_mode.send.split()) > 1 else set_mode('CURR')
+        cc_mode = func if len(d.cc_mode.send.split()) > 1 else fixed('mode', 'CURR')
         cc_mode_q = lambda c: c.context.bench.load.mode  # noqa: E731
     prot, prot_q = value(d.protection, 'prot_current_a', 66.0)
     uv, uv_q = value(d.undervoltage, 'von_v', 150.0)
@@ -233,10 +232,10 @@ def build_load_tree(persona: str) -> CommandTree:
     prot_enable, _ = flag('prot_enabled')
     analog, analog_q = flag('ext_enabled')
     handlers = {
-        'remote': remote(True), 'local': remote(False),
+        'remote': fixed('remote', True), 'local': fixed('remote', False),
         'select': select, 'select?': lambda c: str(c.context.channel),
         'cc_mode': cc_mode, 'cc_mode_query?': cc_mode_q,
-        'mode VOLT': set_mode('VOLT'), 'mode RES': set_mode('RES'),
+        'mode VOLT': fixed('mode', 'VOLT'), 'mode RES': fixed('mode', 'RES'),
         'current': set_current, 'current?': lambda c: _fmt(c.context.bench.load.setpoint_a),
         'input': set_input, 'input?': lambda c: '1' if c.context.bench.load.input_on else '0',
         'meas_volt?': meas_v, 'meas_curr?': meas_i,
@@ -255,10 +254,17 @@ def build_load_tree(persona: str) -> CommandTree:
 # ------------------------------------------------------------------------------------ supply
 
 
-def build_supply_tree(persona: str | None = None) -> CommandTree:
-    """The SCPI persona of a supply dialect, derived from its table entry (``SUPPLY_DIALECTS``);
-    ``None``: one that answers every supply dialect's commands."""
-    if persona is not None and persona not in SUPPLY_IDN:
+def build_supply_tree(persona: str | SupplyDialect | None = None) -> CommandTree:
+    """The SCPI persona of a supply dialect, derived from its table entry (a name in
+    ``SUPPLY_DIALECTS``, or an entry itself); ``None``: one that answers every supply dialect's
+    commands."""
+    if isinstance(persona, SupplyDialect):
+        dialects = [persona]
+    elif persona is None:
+        dialects = [SUPPLY_DIALECTS[k] for k in SUPPLY_PERSONAS]
+    elif persona in SUPPLY_IDN:
+        dialects = [SUPPLY_DIALECTS[persona]]
+    else:
         raise ValueError(f'unknown supply persona {persona!r}; known: {", ".join(SUPPLY_IDN)}')
     t = CommandTree()
     _common(t)
@@ -309,8 +315,7 @@ def build_supply_tree(persona: str | None = None) -> CommandTree:
         c.nparams(1)
         check_channel(c, 0)
 
-    for d in ([SUPPLY_DIALECTS[persona]] if persona else
-              [SUPPLY_DIALECTS[k] for k in SUPPLY_PERSONAS]):
+    for d in dialects:
         volt, volt_q = _value_node('supply', 'voltage_v', 0.0, d.voltage.hi or 60.0,
                                    check_channel, check_channel)
         curr, curr_q = _value_node('supply', 'current_a', 0.0, d.current.hi or 10.0,
