@@ -1,10 +1,16 @@
-"""hail_sim node: runs a trial's plant on the ROS graph (a thin adapter over SimLoop).
+"""hail_sim node: runs a run manifest's plant on the ROS graph (a thin adapter over SimLoop).
 
-    ros2 run hail_sim sim_node --ros-args -p trial:=uuv_lwv_3kt_demo -p mode:=hail -p timing:=lockstep
+    ros2 run hail_sim sim_node --ros-args -p manifest:=run/manifest.json -p result_file:=run/sim.json
     python -m hail_sim.sim_node --ros-args --params-file sim.yaml
 
+The run comes from its manifest (hail_msgs_py.manifest, written by `hail trial`; parameter
+`manifest`): the trial, vehicle, mission and cell (resolved, SI: no trial YAML is read), the mode,
+timing, fidelity, duration, snapshot period and overrun policy. The node checks at start that its
+loop runs the manifest's plant step, I/O period and number of periods. The other parameters
+(below, or `--help`) are how this process runs: snapshots, timeouts, readers, scheduling.
+
 Modes: `pure` (the plant's own pack) or `hail` (the bridge's voltage closes the loop; the
-plant's pack runs alongside as the twin). Timing:
+plant's pack runs alongside as the twin). Timing (one driver each, hail_sim.sim_drivers):
 - `asap` (pure only): as fast as the kernels go, /clock published;
 - `lockstep` (hail): period j+1 runs only when the bridge's reply to period j has arrived;
   deterministic, /clock published, a reply timeout ends the run ("bridge lost");
@@ -20,206 +26,187 @@ holds the bridge's complete state, the emulator's included, next to the plant ar
 that cannot get it ends the run (no partial snapshot); one asked for while paused also holds the
 reply held for the pending demand, which a run resumed from it uses instead of asking again.
 Resuming from such a snapshot needs a bridge restored from the same file (bridge parameter
-restore_from); the sim checks that before its first demand. On finishing it prints one line
-`HAIL_SIM_RESULT {json}` and exits 0 (duration, SOC stop, stop request) or 3 (bridge trip,
-simulation error, lost bridge, overrun trip).
+restore_from); the sim checks that before its first demand.
+
+On finishing it writes its result (one JSON object: trial, mode, timing, fidelity, reason,
+exit_code, periods, sim_time_s, wall_s, soc, energies, duplicates, missed_exchanges,
+recorder_waits, last_snapshot, resumed_from, published counts; realtime: timing_stats, scheduling)
+to `result_file`, atomically (a file there is complete; one left from an earlier process is removed
+at start), publishes a last diagnostics report (finished=true) and exits 0 (duration, SOC stop,
+stop request) or 3 (bridge trip, simulation error, lost bridge or recorder, overrun trip). A bad
+manifest or parameter: exit 2, no result.
 """
 
 from __future__ import annotations
 
-import json
+import os
 import sys
 import threading
 import time
+from pathlib import Path
 
 from hail_msgs_py import contract
 from hail_msgs_py import records as r
-from hail_msgs_py.ros import RecordPublisher, create_record_subscription, run_node
+from hail_msgs_py.ros import Param, RecordPublisher, create_record_subscription, declare_parameters, run_node
 
 from .sim_loop import FINISH_BRIDGE, FINISH_ERROR, SimLoop
 
-PARAMETERS = {
-    'trial': 'trial name (config/trials) or YAML path (required)',
-    'fidelity': "switching | averaged (default: the trial's)",
-    'mode': 'pure | hail (default pure)',
-    'timing': 'asap | lockstep | realtime (default: asap for pure, lockstep for hail)',
-    'duration_s': 'run length in sim seconds, 0 = the mission duration',
-    'telemetry_rate_hz': 'pack/drive state rate in sim time (default 50)',
-    'snapshot_dir': 'directory for snapshots ("" = none)',
-    'snapshot_period_s': 'sim seconds between periodic snapshots, 0 = only on request',
-    'snapshot_keep': 'snapshots kept (default 5)',
-    'resume_from': 'snapshot path, or "latest" in snapshot_dir ("" = fresh start)',
-    'reply_timeout_s': 'lockstep: wall seconds without a reply before the run ends (default 5)',
-    'overrun_policy': 'realtime: continue | hold | trip (default trip)',
-    'max_consecutive_overruns': 'realtime trip: consecutive overruns (default 10)',
-    'trip_lateness_ms': 'realtime trip: one tick this late (default 50)',
-    'grace_s': 'realtime: startup grace period, wall seconds (default 1)',
-    'realtime_priority': 'SCHED_FIFO priority to ask for, 0 = do not ask (default 80)',
-    'realtime_cpu': 'CPU to pin the realtime thread to, -1 = no pinning',
-    'min_state_subscribers': 'start only when /hail/sim/pack_state has this many reliable readers (recorder, '
-                             'supervisor...; default 0)',
-    'min_demand_subscribers': 'hail: start only when the demand topic has this many readers (default 1: '
-                              'the bridge; 2 with a recorder)',
-    'start_timeout_s': 'wall seconds to wait for those readers before giving up (default 60)',
-    'recorder_lead_periods': 'lockstep HAIL: run at most this many periods ahead of the recorder\'s '
-                             '/hail/recorder/progress, 0 = do not wait for it (default 0; hail trial: 2000)',
-    'recorder_timeout_s': 'lockstep HAIL: wall seconds the sim waits for the recorder before the run '
-                          'fails (default 10)',
-    'bridge_state': 'lockstep HAIL: snapshots hold the bridge state (/hail/bridge/state): auto (when '
-                    'the bridge offers it) | required | none (default auto)',
-}
+PARAMS = [
+    Param('manifest', '', 'the run manifest: manifest.json or its run directory (required); the trial, '
+          'mode, timing, fidelity, duration, snapshot period and overrun policy come from it'),
+    Param('result_file', '', 'where the result (JSON) is written on finishing ("" = nowhere)'),
+    Param('telemetry_rate_hz', contract.TELEMETRY_RATE_HZ, 'pack/drive state rate in sim time', 'Hz',
+          min=1e-3),
+    Param('snapshot_dir', '', 'directory for snapshots ("" = none)'),
+    Param('snapshot_keep', 5, 'snapshots kept', min=1),
+    Param('resume_from', '', 'snapshot path, or "latest" in snapshot_dir ("" = fresh start)'),
+    Param('reply_timeout_s', 5.0, 'lockstep: wall time without a reply before the run ends', 's', min=1e-3),
+    Param('max_consecutive_overruns', 10, 'realtime, overrun policy trip: consecutive overruns that trip',
+          min=1),
+    Param('trip_lateness_ms', 50.0, 'realtime, overrun policy trip: one tick this late trips', 'ms', min=0.0),
+    Param('grace_s', 1.0, 'realtime: start-up grace period, wall time', 's', min=0.0),
+    Param('realtime_priority', 80, 'realtime: SCHED_FIFO priority to ask for, 0 = do not ask', min=0, max=99),
+    Param('realtime_cpu', -1, 'realtime: CPU to pin the deadline thread to, -1 = no pinning', min=-1),
+    Param('min_state_subscribers', 0, 'start only when /hail/sim/pack_state has this many reliable '
+          'readers (recorder, supervisor...)', min=0),
+    Param('min_demand_subscribers', 1, 'hail: start only when the demand topic has this many readers '
+          '(1: the bridge; 2 with a recorder)', min=0),
+    Param('start_timeout_s', 60.0, 'wall time to wait for those readers (and the bridge state service) '
+          'before giving up', 's', min=0.0),
+    Param('recorder_lead_periods', 0, "lockstep HAIL: run at most this many periods ahead of the "
+          "recorder's /hail/recorder/progress, 0 = do not wait for it (hail trial: 2000)", 'periods', min=0),
+    Param('recorder_timeout_s', 10.0, 'lockstep HAIL: wall time the sim waits for the recorder before '
+          'the run fails', 's', min=1e-3),
+    Param('bridge_state', 'auto', 'lockstep HAIL: snapshots hold the bridge state (/hail/bridge/state): '
+          'auto (when the bridge offers it) | required | none'),
+]
 
 EXIT_OK, EXIT_FAILED = 0, 3
-
-
-class _Yield:
-    """`await _Yield()` in a coroutine callback: give the executor one turn."""
-
-    def __await__(self):
-        yield
 PAUSED_TICK_S = 0.1  # wall seconds between telemetry repeats (and keep-alives) while paused
 
 
 class SimNode:
+    """What every timing mode shares: parameters, the plant and its loop, publishers, services,
+    snapshot files, pause, diagnostics and the result. The loop itself is run by the driver of the
+    manifest's timing (:mod:`hail_sim.sim_drivers`)."""
+
     def __init__(self, rclpy):
+        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
         from rclpy.node import Node
         from std_srvs.srv import SetBool, Trigger
 
-        from .config import load_trial
+        from hail_msgs_py.manifest import load_manifest
+        from hail_msgs_py.snapshot import SnapshotStore, config_hash
+
+        from .config import trial_from_resolved
         from .plant import Plant
-        from hail_msgs_py.snapshot import SnapshotStore, config_hash, load_snapshot, read_json_member
+        from .sim_drivers import driver_class
 
         self.rclpy = rclpy
         self.node = node = Node(contract.SIM_NODE)
-        p = {
-            k: node.declare_parameter(k, v).value
-            for k, v in (
-                ('trial', ''),
-                ('fidelity', ''),
-                ('mode', 'pure'),
-                ('timing', ''),
-                ('duration_s', 0.0),
-                ('telemetry_rate_hz', contract.TELEMETRY_RATE_HZ),
-                ('snapshot_dir', ''),
-                ('snapshot_period_s', 0.0),
-                ('snapshot_keep', 5),
-                ('resume_from', ''),
-                ('reply_timeout_s', 5.0),
-                ('overrun_policy', 'trip'),
-                ('max_consecutive_overruns', 10),
-                ('trip_lateness_ms', 50.0),
-                ('grace_s', 1.0),
-                ('realtime_priority', 80),
-                ('realtime_cpu', -1),
-                ('min_state_subscribers', 0),
-                ('min_demand_subscribers', 1),
-                ('start_timeout_s', 60.0),
-                ('bridge_state', 'auto'),
-                ('recorder_lead_periods', 0),
-                ('recorder_timeout_s', 10.0),
-            )
-        }
-        self.p = p
-        if not p['trial']:
-            raise ValueError('parameter trial is required')
-        if p['mode'] not in ('pure', 'hail'):
-            raise ValueError(f'parameter mode must be pure or hail, not {p["mode"]!r}')
-        self.hail = p['mode'] == 'hail'
-        self.timing = p['timing'] or ('lockstep' if self.hail else 'asap')
-        allowed = ('lockstep', 'realtime') if self.hail else ('asap', 'realtime')
-        if self.timing not in allowed:
-            raise ValueError(
-                f'timing {self.timing!r} is not valid in {p["mode"]} mode ({", ".join(allowed)})'
-            )
+        self.p = p = declare_parameters(node, PARAMS)
+        if not p['manifest']:
+            raise ValueError('parameter manifest is required (the run manifest: the trial, mode, timing, '
+                             'fidelity, duration, snapshot period and overrun policy come from it)')
         if p['bridge_state'] not in ('auto', 'required', 'none'):
             raise ValueError(f'parameter bridge_state must be auto, required or none, '
                              f'not {p["bridge_state"]!r}')
-        self.rt = load_trial(p['trial'])
-        plant = Plant(self.rt, p['fidelity'] or None)
-        self.loop = SimLoop(plant, hail=self.hail, duration_s=p['duration_s'] or None)
+        self.result_file = self._result_path(p['result_file'])
+        self.manifest = m = load_manifest(p['manifest'])
+        self.timing_spec = t = m.timing
+        self.mode, self.timing = t.mode, t.timing
+        self.hail = self.mode == 'hail'
+        driver = driver_class(self.mode, self.timing)
+        self.rt = trial_from_resolved(m.resolved.model_dump(), source=str(p['manifest']))
+        plant = Plant(self.rt, t.fidelity)
+        self.loop = SimLoop(plant, hail=self.hail, duration_s=t.duration_s)
+        self._check_timing()
         self.hash = config_hash(self.rt.trial, self.rt.vehicle, self.rt.mission, plant.fidelity)
+        if self.hash != m.trial.config_hash:
+            raise ValueError(f'{p["manifest"]}: its resolved configs give config hash {self.hash}, the '
+                             f'manifest says {m.trial.config_hash} (edited or from another HAIL?)')
         self.store = SnapshotStore(p['snapshot_dir'], keep=p['snapshot_keep']) if p['snapshot_dir'] else None
-        self.resumed_from = ''
-        self.resume_bridge = None  # the bridge state in the snapshot resumed from
-        self.resume_held: r.PackFeedback | None = None  # its held reply (a paused snapshot)
-        if p['resume_from']:
-            path = self.store.latest() if p['resume_from'] == 'latest' and self.store else p['resume_from']
-            if path is None:
-                raise ValueError(f'resume_from=latest but no snapshot in {p["snapshot_dir"]!r}')
-            arrays, meta = load_snapshot(path, expect_config_hash=self.hash)
-            self.loop.restore_arrays(arrays)
-            self.resumed_from = str(path)
-            self.resume_bridge = read_json_member(arrays, 'bridge_state')
-            held = read_json_member(arrays, 'held_reply')
-            if held is not None:
-                held['health'] = r.PackHealth(held['health'])
-                self.resume_held = r.PackFeedback(**held)
+        self._resume()
         period = self.loop.period_ns * 1e-9
         self.telemetry_every = max(1, round(1.0 / (p['telemetry_rate_hz'] * period)))
-        self.snapshot_every = round(p['snapshot_period_s'] / period) if p['snapshot_period_s'] > 0 else 0
+        self.snapshot_every = round(t.snapshot_period_s / period) if t.snapshot_period_s > 0 else 0
         self.pub = {
             k: RecordPublisher(node, k) for k in ('sim_pack_state', 'drive_state', 'clock', 'diagnostics')
         }
         if self.hail:
             self.pub['twin_pack_state'] = RecordPublisher(node, 'twin_pack_state')
             self.pub['pack_current_demand'] = RecordPublisher(node, 'pack_current_demand')
-            create_record_subscription(node, 'pack_feedback', self._on_feedback)
-        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-
+            create_record_subscription(node, 'pack_feedback', lambda fb: self.driver.on_feedback(fb))
         # its own group: in lockstep HAIL the reply waits for the next period boundary, and a
         # callback group stays busy while its coroutine waits (the default group would stall
         # the loop that is to reach that boundary)
         node.create_service(Trigger, contract.SERVICES['snapshot'].name, self._srv_snapshot,
                             callback_group=MutuallyExclusiveCallbackGroup())
-        # lockstep HAIL: snapshots coupled with the bridge's state (decided once the bridge is there)
-        self.bridge_cli = None
-        self.coupled: bool | None = False  # None: lockstep HAIL, not decided yet (at start)
-        self.snapshot_due = ''
-        self.snapshot_waiters: list = []
-        self.snap_pending: dict | None = None
-        self.telemetry_stamp_ns: int | None = None   # the stamp telemetry was last published for
-        self.final_taken = False
-        if self.hail and self.timing == 'lockstep' and p['bridge_state'] != 'none':
-            self.bridge_cli = node.create_client(Trigger, contract.SERVICES['bridge_state'].name)
-            self.coupled = None
-        elif self.resume_bridge is not None:
-            raise ValueError(f'{self.resumed_from} holds a bridge state: it resumes only in lockstep '
-                             f'HAIL with bridge_state auto or required')
-        # pacing: a lockstep run waits for a starved recorder instead of outrunning it (a reliable
-        # KEEP_LAST reader that lags by more than the depth loses messages)
-        self.recorded_ns = -1
-        self.deferred: r.PackCurrentDemand | None = None
-        self.sync_pending: tuple | None = None   # a snapshot waiting for the bag to reach it
-        self.deferred_since = 0.0
-        self.recorder_waits = 0   # demands held back until the recorder caught up
-        if self.hail and self.timing == 'lockstep' and p['recorder_lead_periods'] > 0:
-            create_record_subscription(node, 'recorder_progress', self._on_recorder_progress)
         node.create_service(SetBool, contract.SERVICES['pause'].name, self._srv_pause)
         node.create_service(Trigger, contract.SERVICES['stop'].name, self._srv_stop)
-        node.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, self._publish_diagnostics)
+        node.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, self.publish_diagnostics)
+        self.telemetry_stamp_ns: int | None = None   # the stamp telemetry was last published for
         self.paused = False
         self.last_paused_tick = 0.0
         self.started = False
         self.done = threading.Event()
         self.exit_code = EXIT_OK
         self.extra_reason = ''
-        self.last_progress = time.monotonic()
         self.wall_start = None
-        self.latest_fb: r.PackFeedback | None = None
-        self.held_fb: r.PackFeedback | None = None  # lockstep reply received while paused
-        self.missed_exchanges = 0
-        self.rt_loop = None
-        self.rt_got: dict = {}
         self.last_snapshot = ''
         self.log = node.get_logger()
+        self.driver = driver(self)
         self.log.info(
-            f'trial {self.rt.trial.name}: {p["mode"]} / {self.timing}, {plant.fidelity} at '
-            f'h = {plant.h * 1e6:g} us, I/O period {period * 1e3:g} ms, '
-            f'{self.loop.n_periods} periods'
+            f'trial {self.rt.trial.name} (run {m.run_id}): {self.mode} / {self.timing}, {plant.fidelity} '
+            f'at h = {plant.h * 1e6:g} us, I/O period {period * 1e3:g} ms, {self.loop.n_periods} periods'
             + (f', resumed from {self.resumed_from}' if self.resumed_from else '')
         )
 
-    # -- shared ----------------------------------------------------------------------------------
+    # -- start-up --------------------------------------------------------------------------------
+    @staticmethod
+    def _result_path(value: str) -> Path | None:
+        """The result file, its directory made and writable; an earlier process's file removed (a
+        result there is this process's)."""
+        if not value:
+            return None
+        path = Path(value)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if not os.access(path.parent, os.W_OK):
+            raise ValueError(f'result_file {value!r}: its directory is not writable')
+        path.unlink(missing_ok=True)
+        return path
+
+    def _check_timing(self) -> None:
+        """The loop runs exactly the manifest's step, period and number of periods."""
+        t, loop = self.timing_spec, self.loop
+        got = (loop.h_ns, loop.period_ns, loop.n_periods)
+        want = (t.plant_step_ns, t.io_period_ns, t.n_periods)
+        if got != want:
+            raise ValueError(f'{self.p["manifest"]}: the plant runs step {got[0]} ns, I/O period '
+                             f'{got[1]} ns, {got[2]} periods; the manifest says {want[0]} ns, {want[1]} '
+                             f'ns, {want[2]} periods (timing.plant_step_ns, io_period_ns, n_periods)')
+
+    def _resume(self) -> None:
+        from hail_msgs_py.snapshot import load_snapshot, read_json_member
+
+        p = self.p
+        self.resumed_from = ''
+        self.resume_bridge = None  # the bridge state in the snapshot resumed from
+        self.resume_held: r.PackFeedback | None = None  # its held reply (a paused snapshot)
+        if not p['resume_from']:
+            return
+        path = self.store.latest() if p['resume_from'] == 'latest' and self.store else p['resume_from']
+        if path is None:
+            raise ValueError(f'resume_from=latest but no snapshot in {p["snapshot_dir"]!r}')
+        arrays, meta = load_snapshot(path, expect_config_hash=self.hash)
+        self.loop.restore_arrays(arrays)
+        self.resumed_from = str(path)
+        self.resume_bridge = read_json_member(arrays, 'bridge_state')
+        held = read_json_member(arrays, 'held_reply')
+        if held is not None:
+            held['health'] = r.PackHealth(held['health'])
+            self.resume_held = r.PackFeedback(**held)
+
     def _reliable_readers(self, key: str) -> int:
         """Matched readers that must not miss anything: reliable ones, so a best-effort monitor
         started before the trial does not stand in for the recorder."""
@@ -257,81 +244,37 @@ class SimNode:
                                       f"{contract.TOPICS['pack_feedback'].name}" if self.hail else '')
                                    + ')')
             executor.spin_once(timeout_sec=0.02)
-        if self.bridge_cli is not None:
-            try:
-                self._decide_coupling(executor)
-            except (RuntimeError, TimeoutError) as e:  # the run ends before its first demand
-                self._finish(f'start: {e}', failed=True)
 
-    def _decide_coupling(self, executor) -> None:
-        """Lockstep HAIL: does the bridge keep state that a snapshot must hold (it offers
-        /hail/bridge/state)? A resumed run must agree with the snapshot it resumes from."""
-        required = self.p['bridge_state'] == 'required' or self.resume_bridge is not None
-        wait = self.p['start_timeout_s'] if required else 1.0
-        offered = self.bridge_cli.wait_for_service(timeout_sec=wait)
-        name = contract.SERVICES['bridge_state'].name
-        if required and not offered:
-            raise RuntimeError(f'bridge_state: the bridge offers no {name} within {wait:g} s'
-                               + (f' and {self.resumed_from} holds a bridge state' if self.resume_bridge
-                                  else ''))
-        if offered and self.resumed_from and self.resume_bridge is None:
-            raise RuntimeError(f'{self.resumed_from} holds no bridge state but this bridge keeps one '
-                               f'({name}): resuming would not continue the bench where it was')
-        if offered:
-            # one state query before the first demand: the bridge can give its state (the reply
-            # path is matched too), and a resumed run's bridge was restored from the same snapshot
-            st = self._bridge_state_now(executor)
-            if self.resume_bridge is not None:
-                want, got = self.resume_bridge['core']['last_stamp'], st['core']['last_stamp']
-                if got != want:
-                    raise RuntimeError(f'the bridge was not restored from {self.resumed_from}: its last '
-                                       f'demand was at {got} ns, the snapshot\'s at {want} ns (start it '
-                                       f'with restore_from:={self.resumed_from})')
-        self.coupled = offered
-        self.log.info(f'snapshots {"hold" if self.coupled else "do not hold"} the bridge state')
-
-    def _bridge_state_now(self, executor) -> dict:
-        """The bridge state, waiting for it (start-up only: the executor is spun here). A request
-        made while the reply path is still being matched can go unanswered: asked again."""
-        from std_srvs.srv import Trigger
-
-        deadline = time.monotonic() + self.p['start_timeout_s']
-        while time.monotonic() < deadline:
-            fut = self.bridge_cli.call_async(Trigger.Request())
-            t_ask = time.monotonic()
-            while not fut.done() and time.monotonic() - t_ask < 2.0:
-                executor.spin_once(timeout_sec=0.02)
-            if fut.done():
-                resp = fut.result()
-                if not resp.success:
-                    raise RuntimeError(f'the bridge cannot give its state: {resp.message}')
-                return json.loads(resp.message)
-            self.bridge_cli.remove_pending_request(fut)
-        raise TimeoutError(f'no reply from {contract.SERVICES["bridge_state"].name} within '
-                           f'{self.p["start_timeout_s"]} s')
-
-    def _after_period(self) -> None:
+    # -- for the drivers -------------------------------------------------------------------------
+    def after_period(self) -> None:
         j = self.loop.period
         if j % self.telemetry_every == 0 or self.loop.finished:
-            self._publish_telemetry()
+            self.publish_telemetry()
         if self.snapshot_every and j % self.snapshot_every == 0 and self.store:
-            if self.coupled:
-                self.snapshot_due = 'periodic'  # taken with the bridge state before the next demand
-            else:
-                self._snapshot('periodic')
+            self.driver.periodic_snapshot()
 
-    def _publish_telemetry(self) -> None:
+    def publish_telemetry(self) -> None:
         self.telemetry_stamp_ns = self.loop.stamp_ns
         sim, twin, drive = self.loop.telemetry()
         self.pub['sim_pack_state'].publish(sim)
         self.pub['drive_state'].publish(drive)
         if self.hail:
             self.pub['twin_pack_state'].publish(twin)
-        if self.timing != 'realtime':
+        if self.driver.publishes_clock:
             self.pub['clock'].publish(r.ClockTick(self.loop.stamp_ns))
 
-    def _snapshot(self, reason: str, bridge_state: dict | None = None,
-                  held_reply: r.PackFeedback | None = None) -> str:
+    def paused_tick(self) -> bool:
+        """Paused: the telemetry again, every PAUSED_TICK_S wall seconds; True when it went out."""
+        now = time.monotonic()
+        if now - self.last_paused_tick < PAUSED_TICK_S:
+            return False
+        self.last_paused_tick = now
+        self.publish_telemetry()
+        return True
+
+    def snapshot(self, reason: str, bridge_state: dict | None = None,
+                 held_reply: r.PackFeedback | None = None) -> str:
+        """Writes a snapshot (the plant and loop arrays, and what is given); returns its path."""
         from hail_msgs_py.snapshot import json_member
 
         arrays = self.loop.state_arrays()
@@ -350,13 +293,14 @@ class SimNode:
             sim_time_s=self.loop.plant.t,
             config_hash=self.hash,
             reason=reason,
-            extra={'trial': self.rt.trial.name, 'mode': self.p['mode'], 'timing': self.timing,
+            extra={'trial': self.rt.trial.name, 'mode': self.mode, 'timing': self.timing,
                    'bridge_state': bridge_state is not None},
         )
         self.last_snapshot = str(path)
         return self.last_snapshot
 
-    def _finish(self, extra_reason: str = '', failed: bool = False) -> None:
+    def finish(self, extra_reason: str = '', failed: bool = False) -> None:
+        """Ends the run (once): last telemetry, final snapshot, the result, the last diagnostics."""
         if self.done.is_set():
             return
         if extra_reason:
@@ -365,20 +309,12 @@ class SimNode:
         if failed or self.loop.finished in (FINISH_BRIDGE, FINISH_ERROR):
             self.exit_code = EXIT_FAILED
         if self.telemetry_stamp_ns != self.loop.stamp_ns:   # the last period's, once
-            self._publish_telemetry()
-        if self.store and self.coupled is False:
-            self._snapshot('final')
-        elif self.store and not self.final_taken:
-            self.log.info('no final snapshot: the run did not end at a period boundary with the '
-                          'bridge state (the last one is ' + (self.last_snapshot or 'none') + ')')
-        for w in self.snapshot_waiters:
-            w.set_result((False, f'the run ended ({self.extra_reason or self.loop.finish_text}) '
-                                 f'before a period boundary'))
-        self.snapshot_waiters = []
+            self.publish_telemetry()
+        self.driver.on_finish()
         e = self.loop.energies()
         result = {
             'trial': self.rt.trial.name,
-            'mode': self.p['mode'],
+            'mode': self.mode,
             'timing': self.timing,
             'fidelity': self.loop.plant.fidelity,
             'reason': self.extra_reason or self.loop.finish_text,
@@ -392,335 +328,65 @@ class SimNode:
             'twin_j': e['twin_j'],
             'charge_c': e['charge_c'],
             'duplicates': int(self.loop.LI[1]),
-            'missed_exchanges': self.missed_exchanges,
-            'recorder_waits': self.recorder_waits,
+            'missed_exchanges': self.driver.missed_exchanges,
+            'recorder_waits': self.driver.recorder_waits,
             'last_snapshot': self.last_snapshot,
             'resumed_from': self.resumed_from,
             # per topic, this process only (a restarted sim counts from its restart)
             'published': {p.spec.name: p.count for k, p in self.pub.items() if k != 'diagnostics'},
         }
-        if self.rt_loop is not None:
-            result['timing_stats'] = self.rt_loop.stats()
-            result['scheduling'] = self.rt_got
-        print('HAIL_SIM_RESULT ' + json.dumps(result), flush=True)
+        result.update(self.driver.result_extra())
+        self._write_result(result)
         # the supervisor ends the trial on this (bridge to safe state, then the bag)
         self.pub['diagnostics'].publish(r.DiagnosticsReport(self.loop.stamp_ns, (self._loop_status(result),)))
         self.log.info(f'finished: {result["reason"]}')
         self.done.set()
 
-    # -- lockstep --------------------------------------------------------------------------------
-    def _on_feedback(self, fb: r.PackFeedback) -> None:
-        if self.timing == 'realtime':
-            self.latest_fb = fb
-            return
-        if not self.started or self.done.is_set():
-            return
-        if self.paused:
-            # the first reply is the real one (to the demand sent before the pause); later ones
-            # answer keep-alives and only feed the bridge's watchdog
-            if self.held_fb is None and fb.stamp_ns == self.loop.LI[0]:
-                self.held_fb = fb
-            return
-        self._lockstep_step(fb)
+    def _write_result(self, result: dict) -> None:
+        from hail_msgs_py.manifest import write_json_atomic
 
-    def _lockstep_step(self, fb: r.PackFeedback) -> None:
-        from .sim_loop import LoopProtocolError
-
+        if self.result_file is None:
+            return
         try:
-            demand = self.loop.on_feedback(fb)
-        except LoopProtocolError as e:
-            self._finish(f'loop protocol error: {e}', failed=True)
-            return
-        if demand is None and not self.loop.finished:
-            return  # a duplicate
-        self.last_progress = time.monotonic()
-        self._after_period()
-        if self.coupled and self.store:
-            # a period boundary: the bridge has answered and waits for the next demand
-            reason = self.snapshot_due or ('request' if self.snapshot_waiters else '')
-            if demand is None and self.loop.finished not in (FINISH_BRIDGE, FINISH_ERROR):
-                reason = 'final'
-            if reason:
-                if self._recorder_behind(self.telemetry_stamp_ns, lead_periods=0):
-                    # a snapshot is a point the bag has reached: a sim killed later resumes from
-                    # it, and what its writers still held for a starved recorder is sent again
-                    self.sync_pending, self.deferred_since = (reason, demand), time.monotonic()
-                    self.recorder_waits += 1
-                    return
-                self._coupled_snapshot(reason, demand)
-                return
-        self._continue(demand)
-
-    def _continue(self, demand) -> None:
-        if demand is None:
-            self._finish()
-        elif self._recorder_behind(demand.stamp_ns):
-            self.deferred, self.deferred_since = demand, time.monotonic()
-            self.recorder_waits += 1
-        else:
-            self.pub['pack_current_demand'].publish(demand)
-
-    def _recorder_behind(self, stamp_ns: int | None, lead_periods: int | None = None) -> bool:
-        """Pacing on, and the recorder's newest pack state is more than `lead_periods` (default:
-        the parameter) before `stamp_ns`; 0: it has not written `stamp_ns` yet."""
-        if self.p['recorder_lead_periods'] <= 0 or stamp_ns is None:
-            return False
-        lead = self.p['recorder_lead_periods'] if lead_periods is None else lead_periods
-        return stamp_ns - self.recorded_ns > lead * self.loop.period_ns
-
-    def _on_recorder_progress(self, tick: r.ClockTick) -> None:
-        self.recorded_ns = max(self.recorded_ns, tick.stamp_ns)
-        if self.sync_pending is not None:
-            if not self._recorder_behind(self.telemetry_stamp_ns, lead_periods=0):
-                self._take_synced_snapshot()
-            return
-        self._send_deferred()
-
-    def _take_synced_snapshot(self) -> None:
-        if self.sync_pending is None or self.done.is_set():
-            return
-        (reason, demand), self.sync_pending = self.sync_pending, None
-        self._coupled_snapshot(reason, demand)
-
-    def _send_deferred(self, force: bool = False) -> None:
-        if self.deferred is None or self.done.is_set():
-            return
-        if force or not self._recorder_behind(self.deferred.stamp_ns):
-            demand, self.deferred = self.deferred, None
-            self.last_progress = time.monotonic()   # the reply timeout runs from the send
-            self.pub['pack_current_demand'].publish(demand)
-
-    def _coupled_snapshot(self, reason: str, demand) -> None:
-        """Ask the bridge for its state; the snapshot is written, and the next demand sent, when
-        it answers (the executor keeps running: no blocking call inside a callback)."""
-        from std_srvs.srv import Trigger
-
-        self.snapshot_due = ''
-        waiters, self.snapshot_waiters = self.snapshot_waiters, []
-        self.snap_pending = {'reason': reason, 'demand': demand, 't0': time.monotonic(), 'waiters': waiters}
-        self.bridge_cli.call_async(Trigger.Request()).add_done_callback(self._on_bridge_state)
-
-    def _on_bridge_state(self, fut) -> None:
-        pend = self.snap_pending
-        if pend is None or self.done.is_set():
-            return  # answered after the run ended (a timeout): nothing to save
-        self.snap_pending = None
-        try:
-            resp = fut.result()
-            if resp is None or not resp.success:
-                raise RuntimeError(resp.message if resp is not None else 'no reply')
-            path = self._snapshot(pend['reason'], bridge_state=json.loads(resp.message))
-        except Exception as e:  # noqa: BLE001 - the run ends: no partial snapshot, named reason
-            self._snapshot_failed(pend, f'the bridge state was not obtained: {e}')
-            return
-        if pend['reason'] == 'final':
-            self.final_taken = True
-        for w in pend['waiters']:
-            w.set_result((True, path))
-        self._continue(pend['demand'])
-
-    def _snapshot_failed(self, pend: dict, why: str) -> None:
-        msg = f'snapshot ({pend["reason"]}) at {self.loop.plant.t:.3f} s sim time failed: {why}'
-        self.log.error(msg)
-        for w in pend['waiters']:
-            w.set_result((False, msg))
-        self._finish(msg, failed=True)
-
-    def _lockstep_watch(self) -> None:
-        if self.done.is_set():
-            return
-        if self.snap_pending is not None:
-            if time.monotonic() - self.snap_pending['t0'] > self.p['reply_timeout_s']:
-                pend, self.snap_pending = self.snap_pending, None
-                self._snapshot_failed(pend, f'no reply from the bridge state service within '
-                                            f'{self.p["reply_timeout_s"]} s')
-            return
-        if not self.started:  # the readers are matched (spin waited for them): go
-            self.started = True
-            self.wall_start = self.last_progress = time.monotonic()
-            demand = self.loop.start()
-            held, self.resume_held = self.resume_held, None
-            if demand is not None and held is not None and held.stamp_ns == demand.stamp_ns:
-                self._lockstep_step(held)  # answered before the (paused) snapshot: not sent again
-                return
-            if demand is None:
-                self._finish()
-            else:
-                self.pub['pack_current_demand'].publish(demand)
-            return
-        if self.paused:
-            self._paused_tick(keepalive=self.hail)
-            return
-        if self.deferred is not None or self.sync_pending is not None:
-            waited = time.monotonic() - self.deferred_since
-            if waited > self.p['recorder_timeout_s']:
-                self._finish(f'recorder lost: the bag holds nothing after {self.recorded_ns / 1e9:.3f} s '
-                             f'sim time and the run waited {waited:.1f} s for it', failed=True)
-            return
-        if time.monotonic() - self.last_progress > self.p['reply_timeout_s']:
-            self._finish(
-                f'bridge lost: no reply to the demand at {self.loop.LI[0] / 1e9:.3f} s sim '
-                f'time within {self.p["reply_timeout_s"]} s',
-                failed=True,
-            )
-
-    # -- asap ------------------------------------------------------------------------------------
-    def _run_asap(self, executor) -> None:
-        self.started = True
-        self.wall_start = time.monotonic()
-        chunk = self.telemetry_every
-        while not self.done.is_set():
-            executor.spin_once(timeout_sec=0.0)
-            if self.paused:
-                executor.spin_once(timeout_sec=0.05)
-                self._paused_tick(keepalive=False)
-                continue
-            if self.loop.finished or self.loop.advance(chunk) is None:
-                self._finish()
-                break
-            self._after_period()
-
-    # -- realtime --------------------------------------------------------------------------------
-    def _run_realtime(self) -> None:
-        from hail_msgs_py.realtime import DeadlineLoop, OverrunPolicy, release_realtime, request_realtime
-
-        p = self.p
-        if p['realtime_priority'] > 0:
-            self.rt_got = request_realtime(
-                priority=p['realtime_priority'], cpu=p['realtime_cpu'] if p['realtime_cpu'] >= 0 else None
-            )
-        self.log.info(f'realtime scheduling: {self.rt_got or "not requested"}')
-        policy = OverrunPolicy(
-            p['overrun_policy'],
-            p['max_consecutive_overruns'],
-            int(p['trip_lateness_ms'] * 1e6),
-            int(p['grace_s'] * 1e9),
-        )
-        loop = self.rt_loop = DeadlineLoop(self.loop.period_ns)
-        self.started = True
-        self.wall_start = time.monotonic()
-        try:
-            while not self.done.is_set():
-                tick = loop.wait_next()
-                action = policy.decide(tick, loop)
-                if action == 'trip':
-                    self._finish(f'overrun trip: {policy.tripped_reason}', failed=True)
-                    break
-                if self.paused:
-                    self._paused_tick(keepalive=False)
-                if self.paused or action == 'hold':
-                    pending = self.loop.pending_demand()
-                    if self.hail and pending is not None:
-                        current = 0.0 if self.paused else pending.current_a
-                        held = r.PackCurrentDemand(pending.stamp_ns, current, pending.twin_voltage_v)
-                        self.pub['pack_current_demand'].publish(held)
-                    continue
-                if self.hail:
-                    demand, fresh = self.loop.realtime_step(self.latest_fb)
-                    if not fresh:
-                        self.missed_exchanges += 1
-                    if demand is not None:
-                        self.pub['pack_current_demand'].publish(demand)
-                elif self.loop.advance(1) is None:
-                    demand = None
-                else:
-                    demand = True
-                if self.loop.finished or demand is None:
-                    self._finish()
-                    break
-                self._after_period()
-        finally:
-            if self.rt_got:
-                release_realtime()
-
-    def _paused_tick(self, keepalive: bool) -> None:
-        now = time.monotonic()
-        if now - self.last_paused_tick < PAUSED_TICK_S:
-            return
-        self.last_paused_tick = now
-        self._publish_telemetry()
-        pending = self.loop.pending_demand() if keepalive else None
-        if pending is not None:
-            self.pub['pack_current_demand'].publish(
-                r.PackCurrentDemand(pending.stamp_ns, 0.0, pending.twin_voltage_v))
+            write_json_atomic(self.result_file, result)
+        except OSError as e:  # the run's outcome is unknown to whoever asked for it
+            self.log.error(f'result not written to {self.result_file}: {e}')
+            self.exit_code = EXIT_FAILED
 
     # -- services and diagnostics ----------------------------------------------------------------
     async def _srv_snapshot(self, req, resp):
-        from rclpy.task import Future
-
         if self.store is None:
             resp.success, resp.message = False, 'no snapshot_dir configured'
-        elif self.coupled is False:
-            resp.success, resp.message = True, self._snapshot('request')
-        elif self.coupled is None:
-            resp.success, resp.message = False, ('not started yet: whether a snapshot holds the bridge '
-                                                 'state is known once the bridge is there')
-        elif self.done.is_set():
-            resp.success, resp.message = False, 'the run has ended'
-        elif self.paused:
-            resp.success, resp.message = await self._paused_snapshot()
-        else:  # taken at the next period boundary, with the bridge state
-            fut = Future()
-            self.snapshot_waiters.append(fut)
-            resp.success, resp.message = await fut
+        else:
+            resp.success, resp.message = await self.driver.request_snapshot()
         return resp
-
-    async def _paused_snapshot(self) -> tuple[bool, str]:
-        """Paused lockstep HAIL: the plant waits with the reply to its pending demand held, and the
-        bridge has answered that demand (and the 0 A keep-alives since, all with its stamp). The
-        snapshot holds the held reply too: a run resumed from it uses that reply instead of
-        sending the demand again. Refused (not written) if the run goes on meanwhile."""
-        from std_srvs.srv import Trigger
-
-        t0, limit = time.monotonic(), self.p['reply_timeout_s']
-        while self.held_fb is None:  # the demand sent before the pause is still being answered
-            if not self.paused or self.done.is_set() or time.monotonic() - t0 > limit:
-                return False, 'paused snapshot: no reply held for the pending demand (not written)'
-            await _Yield()
-        period, held = self.loop.period, self.held_fb
-        fut = self.bridge_cli.call_async(Trigger.Request())
-        while not fut.done():
-            if time.monotonic() - t0 > limit:
-                self.bridge_cli.remove_pending_request(fut)
-                return False, f'paused snapshot: no bridge state within {limit} s (not written)'
-            await _Yield()
-        res = fut.result()
-        if not res.success:
-            return False, f'paused snapshot: the bridge state was not obtained: {res.message}'
-        if not self.paused or self.loop.period != period or self.held_fb is not held:
-            return False, 'paused snapshot: the run went on while it was taken (not written)'
-        return True, self._snapshot('request', bridge_state=json.loads(res.message), held_reply=held)
 
     def _srv_pause(self, req, resp):
         if self.done.is_set():
             resp.success, resp.message = False, f'the run has finished ({self.loop.finish_text})'
             return resp
         was = self.paused
-        if req.data:   # paused as after any sent demand: its reply is held
-            self._take_synced_snapshot()
-            self._send_deferred(force=True)
+        if req.data:
+            self.driver.before_pause()
         self.paused = bool(req.data)
         self.last_paused_tick = 0.0
         if was and not self.paused:
-            self.last_progress = time.monotonic()
-            if self.held_fb is not None and self.timing == 'lockstep':
-                fb, self.held_fb = self.held_fb, None
-                self._lockstep_step(fb)
+            self.driver.on_resume()
         resp.success = True
         resp.message = f'{"paused" if self.paused else "running"} at {self.loop.plant.t:.3f} s sim time'
-        self._publish_diagnostics()  # live views see the new state now, not up to 1 s later
+        self.publish_diagnostics()  # live views see the new state now, not up to 1 s later
         return resp
 
     def _srv_stop(self, req, resp):
         resp.success, resp.message = True, f'stopping at {self.loop.plant.t:.3f} s sim time'
-        self._finish('stopped on request')
+        self.finish('stopped on request')
         return resp
 
-    def _publish_diagnostics(self) -> None:
+    def publish_diagnostics(self) -> None:
         bridges = self._bridges() if self.hail and self.started and not self.done.is_set() else 0
         if bridges > 1:
-            self._finish(f"{bridges} bridges answer on {contract.TOPICS['pack_feedback'].name}: "
-                         f'each would drive its own load with every demand', failed=True)
+            self.finish(f"{bridges} bridges answer on {contract.TOPICS['pack_feedback'].name}: "
+                        f'each would drive its own load with every demand', failed=True)
         self.pub['diagnostics'].publish(r.DiagnosticsReport(self.loop.stamp_ns, (self._loop_status(),)))
 
     def _loop_status(self, final: dict | None = None) -> r.StatusEntry:
@@ -728,28 +394,25 @@ class SimNode:
         loop = self.loop
         state = ('finished' if final or self.done.is_set() else 'paused' if self.paused
                  else 'running' if self.started else 'waiting for readers')
+        missed = self.driver.missed_exchanges
         values = [
             ('state', state),
             ('trial', self.rt.trial.name),
-            ('mode', self.p['mode']),
+            ('mode', self.mode),
             ('timing', self.timing),
             ('period', str(loop.period)),
             ('sim_time_s', f'{loop.plant.t:.6f}'),
             ('duration_s', f'{loop.n_periods * loop.period_ns * 1e-9:.6f}'),
             ('soc', f'{loop.plant.soc:.6f}'),
             ('paused', str(self.paused)),
-            ('missed_exchanges', str(self.missed_exchanges)),
+            ('missed_exchanges', str(missed)),
             ('duplicates', str(int(loop.LI[1]))),
-            ('recorder_waits', str(self.recorder_waits)),
+            ('recorder_waits', str(self.driver.recorder_waits)),
         ]
         if self.wall_start:
             values.append(('wall_s', f'{time.monotonic() - self.wall_start:.3f}'))
-        if self.rt_loop is not None:
-            values += [
-                (k, f'{v:.3f}' if isinstance(v, float) else str(v)) for k, v in self.rt_loop.stats().items()
-            ]
-            values.append(('scheduler', str(self.rt_got.get('scheduler', 'default'))))
-        level = r.Level.OK if not self.missed_exchanges else r.Level.WARN
+        values += self.driver.status_values()
+        level = r.Level.OK if not missed else r.Level.WARN
         message = loop.finish_text
         if final:
             values += [('finished', 'true'), ('exit_code', str(final['exit_code']))]
@@ -759,44 +422,27 @@ class SimNode:
 
     # -- main ------------------------------------------------------------------------------------
     def spin(self) -> None:
+        from rclpy.duration import Duration
         from rclpy.executors import SingleThreadedExecutor
 
         executor = SingleThreadedExecutor()
         executor.add_node(self.node)
         self._wait_for_readers(executor)
+        self.driver.prepare(executor)
         self.log.info(f'readers matched: running ({self.timing})')
-        if self.timing == 'asap':
-            self._run_asap(executor)
-        elif self.timing == 'lockstep':
-            self.node.create_timer(0.05, self._lockstep_watch)
-            while not self.done.is_set():
-                executor.spin_once(timeout_sec=0.1)
-        else:
-            # the executor (callbacks, services) on a helper thread; the deadline loop on this one
-            t = threading.Thread(target=self._spin_executor, args=(executor,), daemon=True)
-            t.start()
-            self._run_realtime()
+        self.driver.run(executor)
         # let the last messages reach their readers before the participant disappears
-        from rclpy.duration import Duration
-
         for pub in self.pub.values():
             pub.publisher.wait_for_all_acked(Duration(seconds=2.0))
 
     def on_interrupt(self) -> int:
         if not self.done.is_set():
-            self._finish('interrupted (SIGINT/SIGTERM)')
+            self.finish('interrupted (SIGINT/SIGTERM)')
         return self.exit_code
-
-    def _spin_executor(self, executor) -> None:
-        while not self.done.is_set():
-            try:
-                executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - the context is shutting down
-                return
 
 
 def main(argv=None) -> int:
-    return run_node('hail_sim', __doc__.split('\n')[0], PARAMETERS, SimNode, argv)
+    return run_node('hail_sim', __doc__.split('\n')[0], PARAMS, SimNode, argv)
 
 
 if __name__ == '__main__':
