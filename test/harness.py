@@ -10,7 +10,9 @@ Never sleep a fixed time to let something happen: wait on its condition (`wait_u
 
 from __future__ import annotations
 
+import json
 import time
+from pathlib import Path
 from typing import Callable
 
 from hail_supervisor.processes import (NodeProcess, WaitTimeout, fastdds_shm_clean,  # noqa: F401
@@ -50,10 +52,49 @@ def spin_until(node, predicate: Callable[[], object], timeout: float, what: str 
 
 
 
-
 def spin_for(node, seconds: float) -> None:
     """Spins an rclpy node for `seconds`, delivering its callbacks."""
     try:
         spin_until(node, lambda: False, seconds)
     except WaitTimeout:
         pass
+
+
+def sim_manifest(path: Path, trial: str | Path, **resolve_kw) -> Path:
+    """A run manifest for `trial` written at `path` (`resolve_kw`: hail_supervisor.resolve.resolve_run's
+    options, e.g. bench='emulated', fidelity='averaged', duration_s=10.0)."""
+    from hail_msgs_py.manifest import write_manifest
+    from hail_supervisor.resolve import resolve_run
+    return write_manifest(path, resolve_run(trial, **resolve_kw))
+
+
+def sim_node_args(manifest: Path, result_file: Path, *params: str) -> list[str]:
+    """The sim node's command line: its manifest, its result file and more `name:=value` parameters."""
+    args = ['--ros-args', '-p', f'manifest:={manifest}', '-p', f'result_file:={result_file}']
+    for p in params:
+        args += ['-p', p]
+    return python_module('hail_sim.sim_node', *args)
+
+
+def start_sim(node_process, run_dir: Path, trial: str | Path, *params: str, name: str = 'sim',
+              manifest: Path | None = None, **resolve_kw):
+    """Starts the sim node (via the `node_process` fixture) on a manifest resolved from `trial` and
+    `resolve_kw` in `run_dir` (or the given `manifest`); its result goes to `proc.result_file`."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if manifest is None:
+        manifest = sim_manifest(run_dir / f'{name}.manifest.json', trial, **resolve_kw)
+    result = run_dir / f'{name}.result.json'
+    proc = node_process(sim_node_args(manifest, result, *params), name=name)
+    proc.result_file = result
+    return proc
+
+
+def sim_result(proc, timeout: float = 180) -> dict:
+    """The result a sim process started by :func:`start_sim` wrote when it finished (the file is
+    written atomically: there means complete). Fails at once if the process exits without one."""
+    path = proc.result_file
+    wait_until(lambda: path.exists() or proc.poll() is not None, timeout, f'the result of {proc.name}')
+    if not path.exists():
+        raise AssertionError(f'{proc.name} exited ({proc.poll()}) without a result:\n{proc.output_tail()}')
+    return json.loads(path.read_text())

@@ -7,21 +7,19 @@ import sys
 from pathlib import Path
 
 import pytest
-from harness import python_module, wait_until
+from harness import sim_result, start_sim, wait_until
 
 pytest.importorskip('cyclonedds')
 EXAMPLE = Path(__file__).resolve().parents[1] / 'examples' / 'cyclonedds_pack_state.py'
 
 
-def test_cyclonedds_subscriber_receives_pack_state(node_process):
+def test_cyclonedds_subscriber_receives_pack_state(node_process, tmp_path):
     client = node_process([sys.executable, str(EXAMPLE), '--seconds', '120'], name='cyclonedds-client')
     # the sim waits for one reader of its pack state (the Cyclone reader), then runs as fast as it goes
-    sim = node_process(python_module('hail_sim.sim_node', '--ros-args', '-p', 'trial:=uuv_lwv_3kt_demo',
-                                     '-p', 'fidelity:=averaged', '-p', 'duration_s:=5.0',
-                                     '-p', 'min_state_subscribers:=1', '-p', 'start_timeout_s:=60.0'),
-                       name='sim')
+    sim = start_sim(node_process, tmp_path, 'uuv_lwv_3kt_demo', 'min_state_subscribers:=1',
+                    'start_timeout_s:=60.0', fidelity='averaged', duration_s=5.0)
     assert sim.wait_exit(120) == 0, sim.output_tail()
-    result = json.loads(sim.wait_for_output(r'HAIL_SIM_RESULT (.*)', 5).group(1))
+    result = sim_result(sim, 5)
     final_ns = round(result['sim_time_s'] * 1e9)
 
     def samples():

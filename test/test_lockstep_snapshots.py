@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from harness import python_module, spin_until, wait_until
+from harness import python_module, sim_manifest, spin_until, start_sim, wait_until
 from test_sim_node import result_of
 
 from hail_msgs_py.configio import builtin_config_dir
@@ -41,13 +41,14 @@ def bridge(node_process, ready, name, *params):
     return proc
 
 
-def sim(node_process, name, snaps, *params):
-    args = ['--ros-args', '-p', f'trial:={TRIAL}', '-p', 'fidelity:=averaged', '-p', 'mode:=hail',
-            '-p', 'timing:=lockstep', '-p', 'duration_s:=6.0', '-p', f'snapshot_dir:={snaps}',
-            '-p', 'snapshot_period_s:=2.0', '-p', 'bridge_state:=required']
-    for p in params:
-        args += ['-p', p]
-    return node_process(python_module('hail_sim.sim_node', *args), name=name)
+def sim(node_process, tmp_path, name, snaps, *params):
+    """A lockstep HAIL sim of the run in tmp_path/manifest.json (made on first use)."""
+    manifest = tmp_path / 'manifest.json'
+    if not manifest.exists():
+        sim_manifest(manifest, TRIAL, bench='emulated', timing='lockstep', fidelity='averaged',
+                     duration_s=6.0, snapshot_period_s=2.0)
+    return start_sim(node_process, tmp_path, TRIAL, f'snapshot_dir:={snaps}', 'bridge_state:=required',
+                     *params, name=name, manifest=manifest)
 
 
 def request_snapshot(node, sim_proc) -> str:
@@ -69,7 +70,7 @@ def test_lockstep_snapshot_holds_the_bench_and_resumes_bit_identical(node_proces
     snaps = tmp_path / 'snaps'
     ready = emulator(node_process, tmp_path, 'emu_a')
     br_a = bridge(node_process, ready, 'bridge_a')
-    sim_a = sim(node_process, 'sim_a', snaps)
+    sim_a = sim(node_process, tmp_path, 'sim_a', snaps)
     requested = request_snapshot(rclpy_node, sim_a)
     full = result_of(sim_a)
     assert full['exit_code'] == 0 and full['periods'] == 600, (full['reason'], sim_a.output_tail(),
@@ -93,7 +94,7 @@ def test_lockstep_snapshot_holds_the_bench_and_resumes_bit_identical(node_proces
     ready_b = emulator(node_process, tmp_path, 'emu_b')
     br_b = bridge(node_process, ready_b, 'bridge_b', f'restore_from:={mid}')
     assert 'HAIL_BRIDGE_RESTORED' in br_b.output()
-    resumed = result_of(sim(node_process, 'sim_b', tmp_path / 'snaps_b', f'resume_from:={mid}'))
+    resumed = result_of(sim(node_process, tmp_path, 'sim_b', tmp_path / 'snaps_b', f'resume_from:={mid}'))
     assert resumed['exit_code'] == 0 and resumed['resumed_from'] == str(mid)
     for k in KEYS:
         assert resumed[k] == full[k], k  # bit-identical, with the seed preset's noise on the bench
@@ -105,7 +106,7 @@ def test_lockstep_snapshot_holds_the_bench_and_resumes_bit_identical(node_proces
     ready_c = emulator(node_process, tmp_path, 'emu_c')
     br_c = bridge(node_process, ready_c, 'bridge_c')
     before = sorted(snaps.glob('*.npz'))
-    res = result_of(sim(node_process, 'sim_c', snaps, f'resume_from:={mid}'), 60)
+    res = result_of(sim(node_process, tmp_path, 'sim_c', snaps, f'resume_from:={mid}'), 60)
     assert res['exit_code'] == 3 and 'was not restored from' in res['reason'], res
     assert res['periods'] == 200 and res['last_snapshot'] == ''  # no period ran, nothing written
     assert sorted(snaps.glob('*.npz')) == before
@@ -121,7 +122,8 @@ def test_lockstep_snapshot_holds_the_bench_and_resumes_bit_identical(node_proces
     assert 'HAIL_BRIDGE_RESTORE_FAILED' in br_d.output() and 'holds no bridge state' in br_d.output()
     assert '"safe_state_problems": []' in br_d.output()
     # and a bench snapshot cannot be resumed as if it held the plant only
-    proc = sim(node_process, 'sim_none', tmp_path / 'snaps_d', f'resume_from:={mid}', 'bridge_state:=none')
+    proc = sim(node_process, tmp_path, 'sim_none', tmp_path / 'snaps_d', f'resume_from:={mid}',
+               'bridge_state:=none')
     assert proc.wait_exit(60) == 2 and 'holds a bridge state' in proc.output()
 
 
@@ -133,7 +135,7 @@ def test_a_snapshot_taken_while_paused_resumes_with_the_held_reply(node_process,
     from std_srvs.srv import SetBool, Trigger
     snaps = tmp_path / 'snaps'
     br_a = bridge(node_process, emulator(node_process, tmp_path, 'emu_a'), 'bridge_a')
-    sim_a = sim(node_process, 'sim_a', snaps)
+    sim_a = sim(node_process, tmp_path, 'sim_a', snaps)
     request_snapshot(rclpy_node, sim_a)  # the run is going
     cli = {k: rclpy_node.create_client(t, f'/hail/sim/{k}')
            for k, t in (('pause', SetBool), ('snapshot', Trigger))}
@@ -156,7 +158,8 @@ def test_a_snapshot_taken_while_paused_resumes_with_the_held_reply(node_process,
 
     br_b = bridge(node_process, emulator(node_process, tmp_path, 'emu_b'), 'bridge_b',
                   f'restore_from:={snap.message}')
-    resumed = result_of(sim(node_process, 'sim_b', tmp_path / 'snaps_b', f'resume_from:={snap.message}'))
+    resumed = result_of(sim(node_process, tmp_path, 'sim_b', tmp_path / 'snaps_b',
+                            f'resume_from:={snap.message}'))
     assert resumed['exit_code'] == 0 and resumed['periods'] == 600 and resumed['duplicates'] == 0, \
         (resumed['reason'], br_b.output_tail())
     for k in ('hail_j', 'charge_c', 'soc'):

@@ -133,8 +133,7 @@ def test_monitor_and_operator_commands_on_a_live_trial(node_process, tmp_path):
     last = frames(early)[-1]
     result = json.loads((out / 'run.json').read_text())
     assert result['outcome'] == 'complete'
-    sim_result = json.loads(next(line for line in (out / 'logs' / 'sim.log').read_text().splitlines()
-                                 if line.startswith('HAIL_SIM_RESULT')).split(' ', 1)[1])
+    sim_result = result['sim']  # the sim's result, as the runner took it from the sim's result file
     assert last['state'] == 'finished'
     assert last['sim_time_s'] == pytest.approx(sim_result['sim_time_s'], abs=1e-9)
     assert last['soc'] == pytest.approx(sim_result['soc'], abs=1e-6)  # float32 on the wire

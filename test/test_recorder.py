@@ -135,8 +135,8 @@ def test_lockstep_sim_waits_for_a_starved_recorder(rclpy_node, node_process, tmp
     rec = _start_recorder(node_process, tmp_path, 30.0)
     bridge = BridgePeer(rclpy_node)
     lead = 50
-    sim = sim_node(node_process, 'mode:=hail', 'duration_s:=10.0', f'recorder_lead_periods:={lead}',
-                   'recorder_timeout_s:=30.0', 'min_state_subscribers:=1', 'min_demand_subscribers:=2')
+    sim = sim_node(node_process, tmp_path, f'recorder_lead_periods:={lead}', 'recorder_timeout_s:=30.0',
+                   'min_state_subscribers:=1', 'min_demand_subscribers:=2', bench='emulated', duration_s=10.0)
     spin_until(rclpy_node, lambda: len(bridge.demands) >= 200, 60, 'the loop to run')
     rec.send_signal(signal.SIGSTOP)
     try:
@@ -157,8 +157,9 @@ def test_lockstep_sim_waits_for_a_starved_recorder(rclpy_node, node_process, tmp
     # a recorder that stays away: the run ends with the reason, not with a bag full of holes
     (tmp_path / 'b').mkdir()
     rec2 = _start_recorder(node_process, tmp_path / 'b', 30.0)
-    sim2 = sim_node(node_process, 'mode:=hail', f'recorder_lead_periods:={lead}', 'recorder_timeout_s:=2.0',
-                    'min_state_subscribers:=1', 'min_demand_subscribers:=2', name='sim_recorder_lost')
+    sim2 = sim_node(node_process, tmp_path, f'recorder_lead_periods:={lead}', 'recorder_timeout_s:=2.0',
+                    'min_state_subscribers:=1', 'min_demand_subscribers:=2', name='sim_recorder_lost',
+                    bench='emulated')
     spin_until(rclpy_node, lambda: len(bridge.demands) >= 1200, 60, 'the second run to start')
     rec2.send_signal(signal.SIGSTOP)
     try:

@@ -1,10 +1,8 @@
 """The sim node as a process: pure asap runs, lockstep against a bridge peer, services, resume."""
 
-import json
-
 import numpy as np
 import pytest
-from harness import python_module, spin_until
+from harness import python_module, sim_manifest, sim_result, spin_until, start_sim
 
 from hail_msgs_py import records as r
 from hail_msgs_py.ros import RecordPublisher, create_record_subscription
@@ -13,18 +11,16 @@ from hail_sim.plant import Plant
 from hail_sim.sim_loop import SimLoop
 
 TRIAL = 'uuv_lwv_3kt_demo'
+HAIL = {'bench': 'emulated'}  # a hail lockstep manifest (the bridge here is a BridgePeer)
 
 
-def sim_node(node_process, *params, name='sim_node'):
-    args = ['--ros-args', '-p', f'trial:={TRIAL}', '-p', 'fidelity:=averaged']
-    for p in params:
-        args += ['-p', p]
-    return node_process(python_module('hail_sim.sim_node', *args), name=name)
+def sim_node(node_process, run_dir, *params, name='sim_node', manifest=None, **resolve_kw):
+    """The sim node on TRIAL, averaged (resolve_kw: resolve_run's options); params: `name:=value`."""
+    return start_sim(node_process, run_dir, TRIAL, *params, name=name, manifest=manifest,
+                     fidelity='averaged', **resolve_kw)
 
 
-def result_of(proc, timeout=180):
-    m = proc.wait_for_output(r'^HAIL_SIM_RESULT (.*)$', timeout=timeout)
-    return json.loads(m.group(1))
+result_of = sim_result  # the result file of a sim started by sim_node
 
 
 class BridgePeer:
@@ -54,11 +50,11 @@ def reference_loop(duration, scale=1.0):
     return loop
 
 
-def test_pure_asap_run_publishes_telemetry_and_matches_the_plant(rclpy_node, node_process):
+def test_pure_asap_run_publishes_telemetry_and_matches_the_plant(rclpy_node, node_process, tmp_path):
     states, clocks = [], []
     create_record_subscription(rclpy_node, 'sim_pack_state', states.append)
     create_record_subscription(rclpy_node, 'clock', clocks.append)
-    proc = sim_node(node_process, 'duration_s:=20.0')
+    proc = sim_node(node_process, tmp_path, duration_s=20.0)
     res = result_of(proc)
     assert proc.wait_exit(30) == 0
     assert res['reason'] == 'mission duration reached' and res['periods'] == 2000
@@ -77,9 +73,9 @@ def test_pure_asap_run_publishes_telemetry_and_matches_the_plant(rclpy_node, nod
     assert 0.85 > states[-1].soc > 0.84 and 25 < states[-1].voltage_v < 30
 
 
-def test_lockstep_with_a_bridge_peer_is_deterministic(rclpy_node, node_process):
+def test_lockstep_with_a_bridge_peer_is_deterministic(rclpy_node, node_process, tmp_path):
     bridge = BridgePeer(rclpy_node, voltage_scale=0.97)
-    proc = sim_node(node_process, 'mode:=hail', 'duration_s:=10.0')
+    proc = sim_node(node_process, tmp_path, duration_s=10.0, **HAIL)
     spin_until(rclpy_node, lambda: proc.poll() is not None, 120, 'the lockstep run to end')
     res = result_of(proc, 5)
     assert res['exit_code'] == 0 and res['periods'] == 1000
@@ -91,9 +87,9 @@ def test_lockstep_with_a_bridge_peer_is_deterministic(rclpy_node, node_process):
     assert res['hail_j'] < res['twin_j'] * 0.975
 
 
-def test_lockstep_ends_when_the_bridge_is_lost(rclpy_node, node_process):
+def test_lockstep_ends_when_the_bridge_is_lost(rclpy_node, node_process, tmp_path):
     bridge = BridgePeer(rclpy_node)
-    proc = sim_node(node_process, 'mode:=hail', 'reply_timeout_s:=1.0')
+    proc = sim_node(node_process, tmp_path, 'reply_timeout_s:=1.0', **HAIL)
     spin_until(rclpy_node, lambda: len(bridge.demands) >= 50, 60, 'the loop to run')
     bridge.answering = False
     spin_until(rclpy_node, lambda: proc.poll() is not None, 30, 'the sim to give up')
@@ -101,17 +97,17 @@ def test_lockstep_ends_when_the_bridge_is_lost(rclpy_node, node_process):
     assert proc.poll() == 3 and 'bridge lost' in res['reason']
 
 
-def test_two_bridges_never_run_a_trial(rclpy_node, node_process):
+def test_two_bridges_never_run_a_trial(rclpy_node, node_process, tmp_path):
     """Each bridge drives its own load with every demand: a second one keeps the sim from
     starting, and one that appears mid-run ends the run (failed, with the reason)."""
     first, second = BridgePeer(rclpy_node), BridgePeer(rclpy_node)
-    proc = sim_node(node_process, 'mode:=hail', 'start_timeout_s:=3.0', name='sim_two_bridges')
+    proc = sim_node(node_process, tmp_path, 'start_timeout_s:=3.0', name='sim_two_bridges', **HAIL)
     spin_until(rclpy_node, lambda: proc.poll() is not None, 60, 'the sim to refuse')
     assert proc.poll() != 0 and not first.demands and not second.demands
     assert '2 publish /hail/bridge/pack_feedback' in proc.output()
     second.answering = False
     rclpy_node.destroy_publisher(second.pub.publisher)
-    proc = sim_node(node_process, 'mode:=hail', name='sim_one_bridge')
+    proc = sim_node(node_process, tmp_path, name='sim_one_bridge', **HAIL)
     spin_until(rclpy_node, lambda: len(first.demands) >= 50, 60, 'the loop to run with one bridge')
     third = BridgePeer(rclpy_node)
     spin_until(rclpy_node, lambda: proc.poll() is not None, 30, 'the sim to stop')
@@ -124,7 +120,7 @@ def test_services_pause_snapshot_stop_and_resume_bit_identical(rclpy_node, node_
     from std_srvs.srv import SetBool, Trigger
     bridge = BridgePeer(rclpy_node)
     snaps = tmp_path / 'snaps'
-    proc = sim_node(node_process, 'mode:=hail', 'duration_s:=8.0', f'snapshot_dir:={snaps}')
+    proc = sim_node(node_process, tmp_path, f'snapshot_dir:={snaps}', duration_s=8.0, **HAIL)
     cli = {k: rclpy_node.create_client(t, f'/hail/sim/{k}')
            for k, t in (('pause', SetBool), ('snapshot', Trigger), ('stop', Trigger))}
 
@@ -148,9 +144,9 @@ def test_services_pause_snapshot_stop_and_resume_bit_identical(rclpy_node, node_
     first = result_of(proc, 5)
     assert proc.poll() == 0 and first['reason'] == 'stopped on request'
     assert first['periods'] < 800
-    # restart from the last snapshot (the final one the stop wrote) and finish the trial
-    proc2 = sim_node(node_process, 'mode:=hail', 'duration_s:=8.0', f'snapshot_dir:={snaps}',
-                     'resume_from:=latest', name='sim_node_resumed')
+    # restart from the last snapshot (the final one the stop wrote) and finish the trial (the same run)
+    proc2 = sim_node(node_process, tmp_path, f'snapshot_dir:={snaps}', 'resume_from:=latest',
+                     name='sim_node_resumed', manifest=tmp_path / 'sim_node.manifest.json')
     spin_until(rclpy_node, lambda: proc2.poll() is not None, 120, 'the resumed run to end')
     second = result_of(proc2, 5)
     assert second['exit_code'] == 0 and second['periods'] == 800 and second['resumed_from']
@@ -159,11 +155,33 @@ def test_services_pause_snapshot_stop_and_resume_bit_identical(rclpy_node, node_
     assert second['soc'] == ref.plant.soc
 
 
-def test_bad_parameters_are_named(node_process):
-    proc = node_process(python_module('hail_sim.sim_node', '--ros-args', '-p', 'trial:=no_such_trial'))
-    assert proc.wait_exit(60) == 2
-    assert 'no_such_trial' in proc.output()
-    proc = node_process(python_module('hail_sim.sim_node', '--ros-args', '-p', f'trial:={TRIAL}',
-                                      '-p', 'mode:=pure', '-p', 'timing:=lockstep'))
-    assert proc.wait_exit(60) == 2
-    assert "timing 'lockstep' is not valid in pure mode" in proc.output()
+def test_bad_parameters_are_named(node_process, tmp_path):
+    """A start that cannot run the manifest's run exits 2 naming why, and leaves no result."""
+    from hail_msgs_py.manifest import load_manifest, write_manifest
+
+    def refused(*params):
+        args = ['--ros-args']
+        for p in params:
+            args += ['-p', p]
+        proc = node_process(python_module('hail_sim.sim_node', *args))
+        assert proc.wait_exit(60) == 2
+        return proc.output()
+
+    stale = tmp_path / 'stale.result.json'
+    stale.write_text('{}')
+    out = refused(f'manifest:={tmp_path}/none.json', f'result_file:={stale}')
+    assert 'no run manifest at' in out and 'none.json' in out
+    assert not stale.exists()  # a result file there is this process's: none on a failed start
+    assert 'parameter manifest is required' in refused(f'trial:={TRIAL}')
+    good = load_manifest(sim_manifest(tmp_path / 'good.json', TRIAL, fidelity='averaged', duration_s=5.0))
+
+    def edited(name, **timing):
+        return write_manifest(tmp_path / name, good.model_copy(
+            update={'timing': good.timing.model_copy(update=timing)}))
+
+    out = refused(f'manifest:={edited("lockstep.json", timing="lockstep")}')
+    assert "timing 'lockstep' is not valid in pure mode" in out
+    out = refused(f'manifest:={edited("periods.json", n_periods=499)}')
+    assert '500 periods; the manifest says' in out and '499 periods' in out
+    out = refused(f'manifest:={tmp_path}/good.json', 'realtime_priority:=120')
+    assert 'realtime_priority out of range' in out

@@ -2,7 +2,7 @@
 
 
 import yaml
-from harness import python_module, spin_until
+from harness import python_module, spin_until, start_sim
 
 from hail_msgs_py.configio import builtin_config_dir
 from hail_msgs_py import contract, convert
@@ -29,7 +29,7 @@ def bag_events(bag):
     return events
 
 
-def start_pure_trial(node_process, tmp_path, trial, sim_params=()):
+def start_pure_trial(node_process, tmp_path, trial, sim_params=(), **resolve_kw):
     bag = tmp_path / 'bag'
     rec = node_process(python_module('hail_supervisor.recorder_node', '--ros-args', '-p', f'bag_path:={bag}'),
                        name='recorder')
@@ -37,10 +37,7 @@ def start_pure_trial(node_process, tmp_path, trial, sim_params=()):
     sup = node_process(python_module('hail_supervisor.supervisor_node', '--ros-args', '-p', f'trial:={trial}',
                                      '-p', "watch:=['sim']", '-p', "bridge_node:=''"), name='supervisor')
     sup.wait_for_output('supervisor.start', 30)
-    args = ['--ros-args', '-p', f'trial:={trial}']
-    for p in sim_params:
-        args += ['-p', p]
-    sim = node_process(python_module('hail_sim.sim_node', *args), name='sim')
+    sim = start_sim(node_process, tmp_path, trial, *sim_params, name='sim', **resolve_kw)
     return bag, rec, sup, sim
 
 
@@ -62,7 +59,7 @@ def test_soc_limit_runs_the_shutdown_sequence_and_records_the_reason(node_proces
 
 def test_sim_finishing_ends_the_trial(node_process, tmp_path):
     trial = trial_with_limits(tmp_path)
-    bag, rec, sup, sim = start_pure_trial(node_process, tmp_path, trial, ('duration_s:=5.0',))
+    bag, rec, sup, sim = start_pure_trial(node_process, tmp_path, trial, duration_s=5.0)
     assert sim.wait_exit(60) == 0
     assert sup.wait_exit(60) == 0 and rec.wait_exit(30) == 0
     kinds = [e.name for e in bag_events(bag)]
@@ -72,8 +69,8 @@ def test_sim_finishing_ends_the_trial(node_process, tmp_path):
 def test_operator_safe_stop_fails_the_trial(rclpy_node, node_process, tmp_path):
     from std_srvs.srv import Trigger
     trial = trial_with_limits(tmp_path)
-    bag, rec, sup, sim = start_pure_trial(node_process, tmp_path, trial, ('timing:=realtime',
-                                                                          'realtime_priority:=0'))
+    bag, rec, sup, sim = start_pure_trial(node_process, tmp_path, trial, ('realtime_priority:=0',),
+                                          timing='realtime')
     sim.wait_for_output('trial uuv_lwv_3kt_demo', 60)
     cli = rclpy_node.create_client(Trigger, contract.SERVICES['safe_stop'].name)
     assert cli.wait_for_service(timeout_sec=20)
@@ -90,8 +87,8 @@ def test_killed_sim_is_reported_lost_with_the_restart_action(rclpy_node, node_pr
     trial = trial_with_limits(tmp_path, stale_after='0.5 s', lost_after='1.5 s')
     events = []
     create_record_subscription(rclpy_node, 'events', lambda rep: events.extend(rep.entries))
-    bag, rec, sup, sim = start_pure_trial(node_process, tmp_path, trial, ('timing:=realtime',
-                                                                          'realtime_priority:=0'))
+    bag, rec, sup, sim = start_pure_trial(node_process, tmp_path, trial, ('realtime_priority:=0',),
+                                          timing='realtime')
     spin_until(rclpy_node, lambda: any(e.name == 'supervisor.start' for e in events), 30, 'supervisor')
     sim.wait_for_output('trial uuv_lwv_3kt_demo', 60)
     states = []
