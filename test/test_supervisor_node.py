@@ -1,7 +1,7 @@
 """The supervisor as a process: limit events, the shutdown sequence, lost-node detection."""
 
 
-from harness import python_module, spin_until, write_run_manifest
+from harness import python_module, spin_until, start_sim, write_run_manifest
 
 from hail_msgs_py import contract, convert
 from hail_msgs_py.ros import create_record_subscription
@@ -32,10 +32,7 @@ def start_pure_trial(node_process, tmp_path, manifest, sim_params=()):
     sup = node_process(python_module('hail_supervisor.supervisor_node', '--ros-args',
                                      '-p', f'manifest:={manifest}'), name='supervisor')
     sup.wait_for_output('supervisor.start', 30)
-    args = ['--ros-args', '-p', f'manifest:={manifest}']
-    for p in sim_params:
-        args += ['-p', p]
-    sim = node_process(python_module('hail_sim.sim_node', *args), name='sim')
+    sim = start_sim(node_process, tmp_path, None, *sim_params, manifest=manifest)
     return bag, rec, sup, sim
 
 
