@@ -118,8 +118,8 @@ def test_plausibility_current_budget_and_stuck():
 
 def test_realtime_watchdog_is_the_bench_files():
     bench = load_bench('emulated')
-    assert CoreSettings.from_bench(bench, lockstep=False).watchdog_periods == 50
-    assert CoreSettings.from_bench(bench, lockstep=True).watchdog_periods == 2000
+    assert CoreSettings.from_bench(bench, 0.001, lockstep=False).watchdog_periods == 50
+    assert CoreSettings.from_bench(bench, 0.001, lockstep=True).watchdog_periods == 2000
     slow = CoreSettings.from_bench(bench, lockstep=False, io_period_s=0.5)   # a trial's 0.5 s
     assert slow.io_period_s == 0.5 and slow.watchdog_periods == 50        # 25 s
     assert CoreSettings.from_bench(bench, lockstep=True, io_period_s=0.5).watchdog_periods == 50
@@ -173,7 +173,7 @@ def core(emu, request):
     name = getattr(request, 'param', 'emulated')
     bench = load_bench(name)
     inst = build_instruments(bench, emu.endpoints_json, lockstep=True)
-    c = BridgeCore(CoreSettings.from_bench(bench, lockstep=True), PackScaling(7, 111), inst)
+    c = BridgeCore(CoreSettings.from_bench(bench, 0.001, lockstep=True), PackScaling(7, 111), inst)
     yield c
     c.shutdown()
     assert emu.load_state()[0] is False

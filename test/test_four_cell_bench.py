@@ -53,22 +53,27 @@ def test_supervisor_limits_count_the_test_packs_cells():
 
 
 def test_four_cell_bench_trial_is_as_right_as_the_five_cell_one(node_process, tmp_path):
-    out = tmp_path / 'run'
-    proc = hail_trial(node_process, out, four_cell_bench(tmp_path))
-    assert proc.wait_exit(240) == 0, proc.output_tail()
-    run, gone = children_gone(out)
-    assert gone and run['outcome'] == 'complete', run['reason']
-    m = load_manifest(out)
-    assert (m.test_pack.series, m.test_pack.parallel, m.sim_pack.cells) == (4, 1, 777)
-    assert m.test_scale == pytest.approx(777 / 4)
-    start = [e for e in run['events'] if e[1] == 'supervisor.start']
-    assert start, run['events']
-    e = json.loads((out / 'report' / 'report.json').read_text())['energy']
-    # the same figures as the 5-cell bench's 20 s run (test_trial): HAIL vs Sim far below 0.1 %,
-    # the 2 s logger within its sampling error (a 5-cell divisor would read 25 % high)
-    assert e['err_HAIL_vs_Sim_pct'] < 0.1
-    assert e['err_logger_vs_Sim_pct'] < 1.0, e
-    assert e['E_logger_Wh'] == pytest.approx(e['E_Sim_Wh'], rel=0.01)
+    energy = {}
+    for cells, bench in ((5, 'emulated'), (4, four_cell_bench(tmp_path))):
+        out = tmp_path / f'run{cells}'
+        proc = hail_trial(node_process, out, bench)
+        assert proc.wait_exit(240) == 0, proc.output_tail()
+        run, gone = children_gone(out)
+        assert gone and run['outcome'] == 'complete', run['reason']
+        m = load_manifest(out)
+        assert (m.test_pack.series, m.test_pack.parallel, m.sim_pack.cells) == (cells, 1, 777)
+        assert m.test_scale == pytest.approx(777 / cells)
+        start = [e for e in run['events'] if e[1] == 'supervisor.start']
+        assert start, run['events']
+        energy[cells] = json.loads((out / 'report' / 'report.json').read_text())['energy']
+    e4, e5 = energy[4], energy[5]
+    # measured here: HAIL vs Sim 0.0001 % on both; logger vs Sim 0.9445 % (5 cells), 0.9449 % (4),
+    # the 2 s logger's sampling of a 20 s acceleration. A 5-cell divisor on 4 cells would read 25 %
+    # high in the logger energy and 20 % low in the cell voltages
+    assert e4['err_HAIL_vs_Sim_pct'] < 0.1 and e5['err_HAIL_vs_Sim_pct'] < 0.1
+    assert e4['E_Sim_Wh'] == e5['E_Sim_Wh']
+    assert e4['E_logger_Wh'] == pytest.approx(e5['E_logger_Wh'], rel=0.005)
+    assert abs(e4['err_logger_vs_Sim_pct'] - e5['err_logger_vs_Sim_pct']) < 0.5, (e4, e5)
 
 
 def test_four_cell_supervisor_trips_on_a_cell_over_its_limit(node_process, tmp_path):

@@ -173,7 +173,8 @@ def test_bad_parameters_are_named(node_process, tmp_path):
     assert 'no run manifest at' in out and 'none.json' in out
     assert not stale.exists()  # a result file there is this process's: none on a failed start
     assert 'parameter manifest is required' in refused(f'trial:={TRIAL}')
-    good = load_manifest(write_run_manifest(tmp_path / 'good.json', TRIAL, fidelity='averaged', duration_s=5.0))
+    good = load_manifest(write_run_manifest(tmp_path / 'good.json', TRIAL, fidelity='averaged',
+                                            duration_s=5.0))
 
     def edited(name, **timing):
         return write_manifest(tmp_path / name, good.model_copy(

@@ -50,5 +50,4 @@ limits:
   debounce: 5
 median_window: 15
 watchdog_periods: 50
-io_period_s: 0.001
 emulator_control: emulator:control

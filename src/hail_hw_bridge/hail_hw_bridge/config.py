@@ -147,7 +147,6 @@ class BenchFile(_Strict):
     limits: LimitsSection = LimitsSection()
     median_window: int = Field(15, ge=1, description='odd; removes bursts of (w-1)/2 samples')
     watchdog_periods: int = Field(50, ge=1, description='I/O periods without a command -> safe')
-    io_period_s: float = Field(0.001, gt=0)
     health_poll_s: float = Field(0.5, gt=0, description='input state and error queue poll')
     emulator_control: str | None = Field(
         None, description='emulator-only control endpoint, for lockstep time (emulator:control)')

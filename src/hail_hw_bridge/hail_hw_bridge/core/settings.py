@@ -36,15 +36,16 @@ class CoreSettings:
     first_command_timeout_s: float = 30.0
 
     @classmethod
-    def from_bench(cls, bench, lockstep: bool = False,
-                   io_period_s: float | None = None) -> 'CoreSettings':
-        """``io_period_s``: the trial's I/O period when known (the bench file's otherwise); the
-        watchdog counts periods of it."""
+    def from_bench(cls, bench, io_period_s: float, lockstep: bool = False) -> 'CoreSettings':
+        """``io_period_s``: the sim's I/O period (the run manifest's, exact); the watchdog counts
+        periods of it."""
         c, lim, t = bench.command, bench.limits, bench.temperature
         supply_a = bench.supply.current_a if bench.supply else 0.0
         upper = c.load_upper_limit_a or seed_upper_limit(supply_a)
         ld = bench.load
-        period = io_period_s or bench.io_period_s
+        if not io_period_s > 0:
+            raise ValueError(f'io_period_s must be > 0, got {io_period_s!r}')
+        period = io_period_s
         wd = bench.watchdog_periods
         if lockstep:
             # lockstep runs in sim time: the sim may legitimately pause in wall time (a snapshot,
