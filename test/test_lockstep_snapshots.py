@@ -14,6 +14,7 @@ import pytest
 import yaml
 from harness import python_module, write_run_manifest, spin_until, start_sim, wait_until
 from test_sim_node import result_of
+from test_trial import started_pids
 
 from hail_msgs_py.configio import builtin_config_dir
 from hail_msgs_py.snapshot import SnapshotStore, load_snapshot, read_json_member
@@ -30,25 +31,34 @@ def emulator(node_process, tmp_path, name):
     return ready
 
 
-def bridge(node_process, ready, name, *params):
-    args = ['--ros-args', '-p', 'bench:=emulated', '-p', f'emulator_endpoints:={ready}',
-            '-p', f'trial:={TRIAL}', '-p', 'lockstep:=true', '-p', 'auto_start:=true']
+def run_manifest(tmp_path):
+    """The lockstep HAIL run of tmp_path/manifest.json (made on first use), for the sim and the bridge."""
+    manifest = tmp_path / 'manifest.json'
+    if not manifest.exists():
+        write_run_manifest(manifest, TRIAL, bench='emulated', timing='lockstep', fidelity='averaged',
+                           duration_s=6.0, snapshot_period_s=2.0)
+    return manifest
+
+
+def bridge_args(tmp_path, ready, *params):
+    args = ['--ros-args', '-p', f'manifest:={run_manifest(tmp_path)}', '-p', f'emulator_endpoints:={ready}',
+            '-p', 'auto_start:=true']
     for p in params:
         args += ['-p', p]
-    proc = node_process(python_module('hail_hw_bridge.bridge_node', *args), name=name)
-    m = proc.wait_for_output(r'^HAIL_BRIDGE_(READY|CONFIGURE_FAILED|RESTORE_FAILED|EXIT)', 90)
-    assert m.group(1) == 'READY', proc.output_tail()
+    return python_module('hail_hw_bridge.bridge_node', *args)
+
+
+def bridge(node_process, ready, name, *params):
+    proc = node_process(bridge_args(Path(ready).parent, ready, *params), name=name)
+    m = proc.wait_for_output(r'bridge (ready|restore failed|exit)', 90)
+    assert m.group(1) == 'ready', proc.output_tail()
     return proc
 
 
 def sim(node_process, tmp_path, name, snaps, *params):
-    """A lockstep HAIL sim of the run in tmp_path/manifest.json (made on first use)."""
-    manifest = tmp_path / 'manifest.json'
-    if not manifest.exists():
-        write_run_manifest(manifest, TRIAL, bench='emulated', timing='lockstep', fidelity='averaged',
-                     duration_s=6.0, snapshot_period_s=2.0)
+    """A lockstep HAIL sim of the run in tmp_path/manifest.json."""
     return start_sim(node_process, tmp_path, TRIAL, f'snapshot_dir:={snaps}', 'bridge_state:=required',
-                     *params, name=name, manifest=manifest)
+                     *params, name=name, manifest=run_manifest(tmp_path))
 
 
 def request_snapshot(node, sim_proc) -> str:
@@ -114,12 +124,9 @@ def test_lockstep_snapshot_holds_the_bench_and_resumes_bit_identical(node_proces
     # a bridge asked to restore from a plant-only snapshot refuses, load off, and exits
     plant_only = {k: v for k, v in load_snapshot(mid)[0].items() if k != 'bridge_state'}
     plain = SnapshotStore(tmp_path / 'plain').save(plant_only, step_index=1, sim_time_s=0.0, config_hash='x')
-    br_d = node_process(python_module('hail_hw_bridge.bridge_node', '--ros-args', '-p', 'bench:=emulated',
-                                      '-p', f'emulator_endpoints:={ready_c}', '-p', f'trial:={TRIAL}',
-                                      '-p', 'lockstep:=true', '-p', 'auto_start:=true',
-                                      '-p', f'restore_from:={plain}'), name='bridge_d')
+    br_d = node_process(bridge_args(tmp_path, ready_c, f'restore_from:={plain}'), name='bridge_d')
     assert br_d.wait_exit(60) != 0
-    assert 'HAIL_BRIDGE_RESTORE_FAILED' in br_d.output() and 'holds no bridge state' in br_d.output()
+    assert 'bridge restore failed' in br_d.output() and 'holds no bridge state' in br_d.output()
     assert '"safe_state_problems": []' in br_d.output()
     # and a bench snapshot cannot be resumed as if it held the plant only
     proc = sim(node_process, tmp_path, 'sim_none', tmp_path / 'snaps_d', f'resume_from:={mid}',
@@ -203,10 +210,10 @@ def test_killed_sim_in_lockstep_restarts_sim_bridge_and_emulator_and_completes(n
     t0 = time.monotonic()
     proc = _trial(node_process, path, out, 'hail-trial')
     wait_until(lambda: len(list((out / 'snapshots').glob('snapshot_*.npz'))) >= 3, 120, 'three snapshots')
-    sim_pid = json.loads(wait_until(lambda: [ln for ln in proc.lines if '"sim_pid"' in ln], 5, 'pid')[0])
-    os.kill(sim_pid['sim_pid'], signal.SIGKILL)
+    sim_pid = wait_until(lambda: started_pids(out, 'sim'), 5, 'pid')[0]
+    os.kill(sim_pid, signal.SIGKILL)
     t_kill = time.monotonic()
-    wait_until(lambda: len([ln for ln in proc.lines if '"sim_pid"' in ln]) == 2, 120, 'the restarted sim')
+    wait_until(lambda: len(started_pids(out, 'sim')) == 2, 120, 'the restarted sim')
     restart_s = time.monotonic() - t_kill
     assert proc.wait_exit(300) == 0, proc.output_tail()
     wall = time.monotonic() - t0

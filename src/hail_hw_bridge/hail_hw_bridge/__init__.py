@@ -23,6 +23,7 @@ What it owns:
 What it may import: :mod:`hail_msgs_py` (contract, records, configio, units, snapshot format),
 rclpy and the ROS message packages in the node only, and third-party libraries. The emulator may
 also use hail_sim's battery model (:mod:`hail_sim.battery`); nothing else of hail_sim, and
-nothing of hail_supervisor. (The node still reads the trial through ``hail_sim.config`` for the
-pack scaling and I/O period, until it takes a run manifest instead.)
+nothing of hail_supervisor. The node takes its run (packs, I/O period, bench) from the run
+manifest (:mod:`hail_msgs_py.manifest`), never from the trial's files. test/test_layering.py
+checks these rules.
 """
