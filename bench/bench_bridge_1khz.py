@@ -22,6 +22,8 @@ import sys
 import tempfile
 import time
 
+from hail_msgs_py.manifest import write_manifest
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
@@ -130,6 +132,20 @@ def _cpu_s(pid: int, tick: int) -> float:
     return (int(fields[11]) + int(fields[12])) / tick
 
 
+def one_khz_run(bench: str, tmp: str):
+    """A realtime run of the LWV (7s x 111p) at a 1 ms I/O period on ``bench``: the bridge's manifest."""
+    import yaml
+
+    from hail_msgs_py.configio import read_yaml, resolve_config
+    from hail_supervisor.resolve import resolve_run
+    trial = read_yaml(resolve_config('uuv_lwv_3kt_hail_demo', 'trials'))
+    trial['sim'].update(fidelity='averaged', averaged_io_period='1 ms')
+    path = os.path.join(tmp, 'trial.yaml')
+    with open(path, 'w') as f:
+        yaml.safe_dump(trial, f)
+    return resolve_run(path, bench=bench, timing='realtime')
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument('--duration', type=float, default=300.0)
@@ -181,17 +197,19 @@ def main(argv=None) -> int:
         t_end = time.monotonic() + 30
         while not os.path.exists(ready) and time.monotonic() < t_end:
             time.sleep(0.05)
+        manifest = os.path.join(tmp, 'manifest.json')
+        write_manifest(manifest, one_khz_run(args.bench, tmp))
+        bridge_result = os.path.join(tmp, 'bridge_result.json')
         bridge = start([sys.executable, '-m', 'hail_hw_bridge.bridge_node', '--ros-args',
-                        '-p', f'bench:={args.bench}', '-p', f'emulator_endpoints:={ready}',
-                        '-p', 'auto_start:=true', '-p', 'sim_series:=7',
-                        '-p', 'sim_parallel:=111',
+                        '-p', f'manifest:={manifest}', '-p', f'emulator_endpoints:={ready}',
+                        '-p', 'auto_start:=true', '-p', f'result_file:={bridge_result}',
                         '-p', f'realtime_priority:={args.priority}',
                         '-p', f'watchdog_periods:={args.watchdog_periods}'], 'bridge')
         t_end = time.monotonic() + 60
         blog = os.path.join(tmp, 'bridge.log')
         while time.monotonic() < t_end:
             with open(blog) as f:
-                if 'HAIL_BRIDGE_READY' in f.read():
+                if 'bridge ready' in f.read():
                     break
             time.sleep(0.05)
         tick = os.sysconf('SC_CLK_TCK')
@@ -221,9 +239,8 @@ def main(argv=None) -> int:
         with open(out) as f:
             res = json.load(f)
         log = open(os.path.join(tmp, 'bridge.log')).read()
-        exit_line = [ln for ln in log.splitlines() if ln.startswith('HAIL_BRIDGE_EXIT')]
-        res['bridge_exit'] = json.loads(exit_line[-1].split(' ', 1)[1]) if exit_line else None
-        res['trips'] = [ln for ln in log.splitlines() if ln.startswith('HAIL_BRIDGE_TRIP')]
+        res['bridge_exit'] = (json.load(open(bridge_result)) if os.path.exists(bridge_result) else None)
+        res['trips'] = [ln for ln in log.splitlines() if 'bridge trip: ' in ln]
         res['sim_rc'] = rc
         res.update(res_cpu)
         n = max(res['answered'], 1)
@@ -234,8 +251,8 @@ def main(argv=None) -> int:
         res['priority'] = args.priority
         res['nice'] = args.nice
         res['watchdog_periods'] = args.watchdog_periods or 50
-        ready_line = [ln for ln in log.splitlines() if ln.startswith('HAIL_BRIDGE_READY')]
-        res['bridge_ready'] = json.loads(ready_line[0].split(' ', 1)[1]) if ready_line else None
+        ready_line = [ln for ln in log.splitlines() if 'bridge ready: ' in ln]
+        res['bridge_ready'] = json.loads(ready_line[0].split('bridge ready: ', 1)[1]) if ready_line else None
         with open(ready) as f:
             res['emulator_realtime'] = json.load(f).get('realtime')
         res['load_avg'] = os.getloadavg()

@@ -103,7 +103,7 @@ def test_lockstep_snapshot_holds_the_bench_and_resumes_bit_identical(node_proces
     # resume with a fresh emulator (its time at 0) and a bridge restored from the same snapshot
     ready_b = emulator(node_process, tmp_path, 'emu_b')
     br_b = bridge(node_process, ready_b, 'bridge_b', f'restore_from:={mid}')
-    assert 'HAIL_BRIDGE_RESTORED' in br_b.output()
+    assert 'bridge restored' in br_b.output()
     resumed = result_of(sim(node_process, tmp_path, 'sim_b', tmp_path / 'snaps_b', f'resume_from:={mid}'))
     assert resumed['exit_code'] == 0 and resumed['resumed_from'] == str(mid)
     for k in KEYS:
@@ -175,7 +175,7 @@ def test_a_snapshot_taken_while_paused_resumes_with_the_held_reply(node_process,
           f"{resumed['hail_j']!r}, charge_c {paused_run['charge_c']!r} / {resumed['charge_c']!r}")
     # the held demand was not sent again: the restored bridge answered only the later ones
     br_b.stop()
-    exit_info = json.loads(br_b.output().split('HAIL_BRIDGE_EXIT ', 1)[1].splitlines()[0])
+    exit_info = json.loads(br_b.output().split('bridge exit: ', 1)[1].splitlines()[0])
     saved_demands = read_json_member(arrays, 'bridge_state')['node']['n_demands']
     later = 600 - (held['stamp_ns'] // 10_000_000 + 1)
     assert exit_info['demands'] == saved_demands + later
@@ -224,7 +224,7 @@ def test_killed_sim_in_lockstep_restarts_sim_bridge_and_emulator_and_completes(n
     assert 'limit.lost_sim' in kinds and 'limit.lost_bridge' not in kinds
     # the old bridge went to its safe state on losing the sim (its watchdog) or on being stopped
     old_bridge = (out / 'logs' / 'bridge.log').read_text()
-    assert 'HAIL_BRIDGE_RESTORED' in old_bridge  # the log holds both bridge runs, the new one restored
+    assert 'bridge restored' in old_bridge  # the log holds both bridge runs, the new one restored
     assert run['sim']['resumed_from'] and run['sim']['periods'] == 4000
     for k in KEYS:
         assert run['sim'][k] == ref_run['sim'][k], k  # bit-identical to the uninterrupted trial
