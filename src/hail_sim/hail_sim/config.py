@@ -13,7 +13,7 @@ any other unknown top-level key is rejected.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -164,6 +164,7 @@ class SeedTiming(_Strict):
 
 class VehicleConfig(_Strict):
     kind: Literal['uuv_vehicle']
+    mission_kind: ClassVar[str] = 'uuv_mission'  # the mission kind it runs
     name: str
     description: str = ''
     seed_timing: SeedTiming
@@ -185,6 +186,19 @@ class VehicleConfig(_Strict):
 
     def cell(self) -> CellParameters:
         return load_cell_parameters(self.pack.cell)
+
+    def switching_step_limit(self) -> float:
+        """Largest step the switching model accepts (see :func:`switching_step_limit`)."""
+        lmin = min(self.machine.ld, self.machine.lq)
+        h_band = self.drive.hysteresis_band * lmin / ((2.0 / 3.0) * self.drive.bus_voltage)
+        h_tau = 0.05 * lmin / self.machine.rs
+        return min(h_band, h_tau)
+
+    def trial_errors(self, mission: MissionConfig) -> list[str]:
+        """This vehicle's checks of a trial (one line per error)."""
+        if self.pack.n_series * 4.2 >= self.drive.intermediate_voltage:
+            return ['  pack.n_series: pack voltage must stay below drive.intermediate_voltage (boost)']
+        return []
 
 
 # ------------------------------------------------------------------------------------------------
@@ -292,6 +306,7 @@ class HevLoadsConfig(_Strict):
 
 class HevVehicleConfig(_Strict):
     kind: Literal['hev_vehicle']
+    mission_kind: ClassVar[str] = 'hev_mission'  # the mission kind it runs
     name: str
     description: str = ''
     pack: PackConfig
@@ -314,6 +329,31 @@ class HevVehicleConfig(_Strict):
 
     def cell(self) -> CellParameters:
         return load_cell_parameters(self.pack.cell)
+
+    def switching_step_limit(self) -> float:
+        """Largest step the switching model accepts (see :func:`switching_step_limit`)."""
+        m = self.machine
+        vmax = self.pack.n_series * HEV_MAX_CELL_VOLTAGE
+        h_band = self.drive.hysteresis_band * m.sigma_ls / ((2.0 / 3.0) * vmax)
+        h_tau = 0.05 * m.sigma_ls / m.rs
+        h_rot = 0.05 / (m.max_speed * m.poles / 2)
+        return min(h_band, h_tau, h_rot)
+
+    def trial_errors(self, mission: HevMissionConfig) -> list[str]:
+        """This vehicle's checks of a trial (one line per error)."""
+        errors = []
+        tr = self.transmission
+        m = self.machine
+        v_top = mission.schedule().max_speed
+        w_top = v_top * tr.ratios[-1] * tr.final_drive / self.body.wheel_radius
+        if w_top > m.max_speed:
+            errors.append(
+                f'  mission.cycle: {v_top * 3.6:.1f} km/h needs {w_top * 30 / 3.141592653589793:.0f} '
+                f'rpm in top gear, above machine.max_speed ({m.max_speed * 30 / 3.141592653589793:.0f} rpm)'
+            )
+        if tr.upshift_speed > m.max_speed:
+            errors.append('  transmission.upshift_speed: above machine.max_speed')
+        return errors
 
 
 class HevMissionConfig(_Strict):
@@ -490,17 +530,29 @@ class ResolvedTrial(BaseModel):
 # ------------------------------------------------------------------------------------------------
 
 
+# the vehicle and mission kinds: a config file's ``kind`` -> its model (a vehicle model names the
+# mission kind it runs in ``mission_kind``; the plant of each vehicle kind: hail_sim.vehicles)
+VEHICLE_KINDS: dict[str, type[VehicleConfig | HevVehicleConfig]] = {
+    'uuv_vehicle': VehicleConfig,
+    'hev_vehicle': HevVehicleConfig,
+}
+MISSION_KINDS: dict[str, type[MissionConfig | HevMissionConfig]] = {
+    'uuv_mission': MissionConfig,
+    'hev_mission': HevMissionConfig,
+}
+
+
 def load_vehicle(name_or_path: str | Path) -> VehicleConfig | HevVehicleConfig:
     path = resolve_config(name_or_path, 'vehicles')
     data = read_yaml(path)
-    model = HevVehicleConfig if data.get('kind') == 'hev_vehicle' else VehicleConfig
+    model = VEHICLE_KINDS.get(data.get('kind'), VehicleConfig)  # an unknown kind: the UUV model says so
     return validate(model, data, str(path))
 
 
 def load_mission(name_or_path: str | Path) -> MissionConfig | HevMissionConfig:
     path = resolve_config(name_or_path, 'missions')
     data = read_yaml(path)
-    model = HevMissionConfig if data.get('kind') == 'hev_mission' else MissionConfig
+    model = MISSION_KINDS.get(data.get('kind'), MissionConfig)
     return validate(model, data, str(path))
 
 
@@ -512,17 +564,7 @@ def switching_step_limit(vehicle: VehicleConfig | HevVehicleConfig) -> float:
     per step, (2/3) V_bus h / L <= band, and h must resolve the electrical time constant L/r.
     For the induction machine L is the transient inductance sigma Ls, V_bus the full-charge pack
     voltage, and h must also resolve the electrical rotation at top speed (omega_e h <= 0.05)."""
-    if isinstance(vehicle, HevVehicleConfig):
-        m = vehicle.machine
-        vmax = vehicle.pack.n_series * HEV_MAX_CELL_VOLTAGE
-        h_band = vehicle.drive.hysteresis_band * m.sigma_ls / ((2.0 / 3.0) * vmax)
-        h_tau = 0.05 * m.sigma_ls / m.rs
-        h_rot = 0.05 / (m.max_speed * m.poles / 2)
-        return min(h_band, h_tau, h_rot)
-    lmin = min(vehicle.machine.ld, vehicle.machine.lq)
-    h_band = vehicle.drive.hysteresis_band * lmin / ((2.0 / 3.0) * vehicle.drive.bus_voltage)
-    h_tau = 0.05 * lmin / vehicle.machine.rs
-    return min(h_band, h_tau)
+    return vehicle.switching_step_limit()
 
 
 def _dirs_relative(name: str, base: Path) -> str | Path:
@@ -538,11 +580,9 @@ def resolve_trial(trial: TrialConfig, base_dir: Path | None = None, source: str 
         vehicle = load_vehicle(_dirs_relative(trial.vehicle, base))
         mission = load_mission(_dirs_relative(trial.mission, base))
         cell = load_cell_parameters(_dirs_relative(vehicle.pack.cell, base))
-        if isinstance(vehicle, HevVehicleConfig) != isinstance(mission, HevMissionConfig):
-            raise ConfigError(
-                f'{source}: mission: a {mission.kind} cannot run on a {vehicle.kind} '
-                '(hev_vehicle needs an hev_mission, uuv_vehicle a uuv_mission)'
-            )
+        if mission.kind != vehicle.mission_kind:
+            pairs = ', '.join(f'{k} needs a {m.mission_kind}' for k, m in VEHICLE_KINDS.items())
+            raise ConfigError(f'{source}: mission: a {mission.kind} cannot run on a {vehicle.kind} ({pairs})')
     except FileNotFoundError as e:
         raise ConfigError(f'{source}: {e}') from None
     except ValidationError as e:
@@ -583,29 +623,10 @@ def resolve_trial(trial: TrialConfig, base_dir: Path | None = None, source: str 
         errors.append(f'  pack.cell_capacity: {vehicle.pack.cell_capacity} C disagrees with cell {cell.name}')
     if mission.soc_stop >= vehicle.pack.initial_soc:
         errors.append('  mission.soc_stop: must be below pack.initial_soc')
-    if isinstance(vehicle, HevVehicleConfig):
-        errors += _hev_checks(vehicle, mission)
-    elif vehicle.pack.n_series * 4.2 >= vehicle.drive.intermediate_voltage:
-        errors.append('  pack.n_series: pack voltage must stay below drive.intermediate_voltage (boost)')
+    errors += vehicle.trial_errors(mission)
     if errors:
         raise ConfigError(f'invalid configuration in {source}:\n' + '\n'.join(errors))
     return ResolvedTrial(trial=trial, vehicle=vehicle, mission=mission, cell=cell, source=source)
-
-
-def _hev_checks(vehicle: HevVehicleConfig, mission: HevMissionConfig) -> list[str]:
-    errors = []
-    tr = vehicle.transmission
-    m = vehicle.machine
-    v_top = mission.schedule().max_speed
-    w_top = v_top * tr.ratios[-1] * tr.final_drive / vehicle.body.wheel_radius
-    if w_top > m.max_speed:
-        errors.append(
-            f'  mission.cycle: {v_top * 3.6:.1f} km/h needs {w_top * 30 / 3.141592653589793:.0f} rpm in top '
-            f'gear, above machine.max_speed ({m.max_speed * 30 / 3.141592653589793:.0f} rpm)'
-        )
-    if tr.upshift_speed > m.max_speed:
-        errors.append('  transmission.upshift_speed: above machine.max_speed')
-    return errors
 
 
 def load_trial(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> ResolvedTrial:
@@ -642,5 +663,7 @@ __all__ = [
     'trial_from_dict',
     'register_trial_section',
     'switching_step_limit',
+    'VEHICLE_KINDS',
+    'MISSION_KINDS',
     'knots',
 ]
