@@ -17,7 +17,7 @@ import time
 
 from hail_sim import sim
 from hail_sim.config import load_trial
-from hail_sim.plant import Plant
+from hail_sim.vehicles import make_plant
 
 TARGET_S = {'switching': 60.0, 'averaged': 5.0}
 
@@ -53,7 +53,7 @@ def main() -> int:
     ap.add_argument('--json', default=None)
     args = ap.parse_args()
     for f in ('switching', 'averaged'):  # warm-up: compile outside the timed runs
-        Plant(load_trial('hev_udds'), f).advance_io_period(2)
+        make_plant(load_trial('hev_udds'), f).advance_io_period(2)
     runs = [measure('hev_udds', 'switching'), measure('hev_udds', 'averaged')]
     for trial in ('hev_hwfet', 'hev_us06', 'hev_ftp75'):
         runs.append(measure(trial, 'averaged'))

@@ -21,7 +21,7 @@ import tracemalloc
 
 from hail_sim import sim
 from hail_sim.config import load_trial
-from hail_sim.plant import Plant
+from hail_sim.vehicles import make_plant
 
 TRIAL = 'uuv_lwv_3kt_12h'
 TARGET_SWITCHING_NS = 1e9 * 11e-6 / 100.0  # 100x faster than real time at 11 us = 110 ns per step
@@ -64,7 +64,7 @@ def main() -> int:
         pass
     rt = load_trial(TRIAL)
     for fid in ('switching', 'averaged'):  # compile / load the cached kernels
-        Plant(rt, fid).advance_io_period(2)
+        make_plant(rt, fid).advance_io_period(2)
     rows = []
     print(
         f'{"fidelity":10s} {"sim s":>8s} {"steps":>12s} {"wall s":>8s} {"ns/step":>8s} {"x RT":>7s} '

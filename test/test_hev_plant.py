@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from hail_sim import hev_kernel as K
+from hail_sim import hev_kernel as K, uuv_kernel
 from hail_sim.config import load_trial
 from hail_sim.hev_plant import HevPlant
-from hail_sim.plant import Plant, SimulationError
+from hail_sim.plant_base import SimulationError
+from hail_sim.vehicles import make_plant
 
 # the machine of config/vehicles/hev.yaml
 RS, RR, LM, LLS, LLR, PP = 14.7e-3, 38.6e-3, 5.88e-3, 0.136e-3, 0.136e-3, 2
@@ -53,15 +54,17 @@ def _window(p, n):
 
 
 def test_plant_dispatch_and_common_columns(udds):
-    p = Plant(udds, 'averaged')
+    p = make_plant(udds, 'averaged')
     assert isinstance(p, HevPlant) and p.kind == 'hev_vehicle'
-    assert K.OUT_COLUMNS[: K.N_COMMON] == Plant.columns  # the UUV layout first
-    assert K.P_PP == 6 and K.P_HRCDA == 21 and K.X_TH == 3  # what sim_loop reads
-    assert p.P[K.P_PP] == 2 and p.P[K.P_HRCDA] == pytest.approx(0.5 * 1.2 * 0.28 * 2.0)
+    assert K.OUT_COLUMNS[: K.N_COMMON] == uuv_kernel.OUT_COLUMNS  # the UUV layout first
+    assert p.columns == K.OUT_COLUMNS
+    # what sim_loop reads, by name through the plant (its own kernel layout)
+    assert p.pole_pairs == 2 and p.drag_factor == pytest.approx(0.5 * 1.2 * 0.28 * 2.0)
+    assert p.rotor_angle == p.X[K.X_TH]
     out = p.advance_io_period(3)
     assert out.data.shape == (3, K.N_COMMON) and out.full.shape == (3, K.N_OUT)
     assert p.h == 1e-3 and p.io_period == pytest.approx(0.01) and p.n_sub == 10
-    assert Plant(udds, 'switching').n_sub == 100
+    assert make_plant(udds, 'switching').n_sub == 100
 
 
 @pytest.mark.parametrize('torque', [60.0, -60.0])
@@ -70,7 +73,7 @@ def test_im_steady_state_torque_vs_slip_relation(udds, torque):
     = lambda_r*, and the torque agrees with the current-fed slip relation
     Te = (3/2)(P/2) Lm^2 |I|^2 rr w_sl / (rr^2 + (w_sl Lr)^2) at the commanded slip."""
     wm = 150.0
-    p = Plant(udds, 'switching')
+    p = make_plant(udds, 'switching')
     _hold(p, torque, wm)
     p.advance_io_period(1500)  # rotor flux settles (Lr/rr = 0.156 s)
     out, pw = _window(p, 500)
@@ -90,7 +93,7 @@ def test_im_steady_state_torque_vs_slip_relation(udds, torque):
     )
     assert (pw['bus_j'] > 0) == (torque > 0)
     # the averaged plant at the same point: Te* exactly once the flux has settled
-    a = Plant(udds, 'averaged')
+    a = make_plant(udds, 'averaged')
     _hold(a, torque, wm)
     a.advance_io_period(300)
     oa, pa = _window(a, 50)
@@ -109,7 +112,7 @@ def test_field_weakening_above_base_speed(udds):
     the bus; at the same speed without weakening the torque would be capped by the power limit."""
     wm = 2.5 * W_BASE
     torque = 80.0  # below P_max / w = 55 kW / 471 rad/s = 117 N m
-    p = Plant(udds, 'switching')
+    p = make_plant(udds, 'switching')
     _hold(p, torque, wm, gear=3)
     p.advance_io_period(1500)
     out, pw = _window(p, 500)
@@ -124,7 +127,7 @@ def test_field_weakening_above_base_speed(udds):
     assert K.torque_limit(p.P, wm) == pytest.approx(55e3 / wm)
     assert K.torque_limit(p.P, 0.5 * W_BASE) == 250.0
     assert K.flux_command(p.P, 0.5 * W_BASE) == LAM
-    q = Plant(udds, 'averaged')
+    q = make_plant(udds, 'averaged')
     _hold(q, 200.0, wm, gear=3)
     oq = q.advance_io_period(100)
     assert oq['torque_cmd'][-1] == pytest.approx(55e3 / wm)
@@ -134,7 +137,7 @@ def test_field_weakening_above_base_speed(udds):
 def test_energy_balance(udds, fidelity):
     """Battery = bus + accessories; bus = shaft + copper + inverter + magnetic energy; shaft =
     driveline loss + wheel; wheel = aero + rolling + grade + friction brakes + shift loss + kinetic."""
-    p = Plant(udds, fidelity)
+    p = make_plant(udds, fidelity)
     p.P[K.P_GRADE] = 0.02  # exercise the grade term
     seconds = 140.0 if fidelity == 'switching' else 1369.0
     p.advance_io_period(int(round(seconds / p.io_period)))
@@ -166,7 +169,7 @@ def test_energy_balance(udds, fidelity):
 def test_udds_targets_averaged(udds):
     """One UDDS: net charge from the full pack 11,493 C +/- 20 % (the seed's 499.7 C per 5-cell
     string x 23), trace miss under 2 km/h rms, consumption 90-140 Wh/km, regeneration charges."""
-    p = Plant(udds, 'averaged')
+    p = make_plant(udds, 'averaged')
     n = int(round(1369.0 / p.io_period))
     out = p.advance_io_period(n)
     full = out.full.copy()
@@ -207,7 +210,7 @@ def test_udds_targets_averaged(udds):
 def test_shift_logic(udds):
     """Up at 3000 rpm, down at 1200 rpm, every gear used, the torque interrupted for 0.2 s after
     each shift, the motor speed after a shift is the new gear's speed (synchroniser)."""
-    p = Plant(udds, 'averaged')
+    p = make_plant(udds, 'averaged')
     out = p.advance_io_period(int(round(600.0 / p.io_period)))
     d = out.full.copy()
     col = K.COL
@@ -237,7 +240,7 @@ def test_switching_agrees_with_averaged(udds):
     """The first 250 s of the UDDS: cycle charge within 1 %, the same speed trace."""
     res = {}
     for f in ('switching', 'averaged'):
-        p = Plant(udds, f)
+        p = make_plant(udds, f)
         out = p.advance_io_period(int(round(250.0 / p.io_period)))
         step = int(round(1.0 / p.io_period))
         res[f] = (p.energies(), out['speed'][step - 1 :: step].copy(), p)
@@ -252,12 +255,12 @@ def test_switching_agrees_with_averaged(udds):
 
 
 def test_resume_bit_identical_and_batch_split(udds):
-    a = Plant(udds, 'switching')
+    a = make_plant(udds, 'switching')
     a.advance_io_period(25000)  # the car is moving
     snap = a.snapshot()
     ref = a.advance_io_period(400).full.copy()
     ref_state = (a.X.copy(), a.XI.copy())
-    b = Plant(udds, 'switching')
+    b = make_plant(udds, 'switching')
     b.restore(snap)
     got = np.concatenate([b.advance_io_period(1).full.copy() for _ in range(400)])
     assert np.array_equal(ref, got)
@@ -265,11 +268,11 @@ def test_resume_bit_identical_and_batch_split(udds):
     assert got[-1, K.COL['t']] == b.step_index * b.h
     assert ref[-1, K.COL['speed']] > 3.0
     with pytest.raises(ValueError):
-        Plant(udds, 'averaged').restore(snap)
+        make_plant(udds, 'averaged').restore(snap)
 
 
 def test_external_pack_voltage(udds):
-    p = Plant(udds, 'averaged')
+    p = make_plant(udds, 'averaged')
     p.advance_io_period(5000)
     soc0 = p.soc
     out = p.advance_io_period(100, external_pack_voltage=350.0)
@@ -284,7 +287,7 @@ def test_external_pack_voltage(udds):
 
 
 def test_blow_up_and_trips_stop_with_last_good_state(udds):
-    p = Plant(udds, 'switching')
+    p = make_plant(udds, 'switching')
     p.advance_io_period(50)
     good = p.snapshot()
     p.P[K.P_RR] = -5.0  # a rotor that generates energy: the machine runs away
@@ -294,12 +297,12 @@ def test_blow_up_and_trips_stop_with_last_good_state(udds):
     assert 'last good state' in str(ei.value)
     assert p.step_index % p.n_sub == 0 and p.step_index >= good.step_index
     assert np.all(np.isfinite(p.X))
-    q = Plant(udds, 'averaged')
+    q = make_plant(udds, 'averaged')
     q.P[K.P_IPACKMAX] = 20.0
     with pytest.raises(SimulationError, match='pack current'):
         q.advance_io_period(10000)
     assert 0.0 < abs(q.X[K.X_IBAT]) <= 20.0
-    s = Plant(udds, 'averaged')
+    s = make_plant(udds, 'averaged')
     s.P[K.P_SOCSTOP] = 0.849
     out = s.advance_io_period(100000)
     assert s.status == K.ST_SOC_STOP and len(out) < 100000 and s.soc <= 0.849
@@ -310,10 +313,10 @@ def test_sim_loop_runs_the_hev_plant(udds):
     from hail_msgs_py import records as r
     from hail_sim.sim_loop import SimLoop
 
-    pure = SimLoop(Plant(udds, 'averaged'), hail=False, duration_s=60.0)
+    pure = SimLoop(make_plant(udds, 'averaged'), hail=False, duration_s=60.0)
     while pure.advance(500) is not None:
         pass
-    hail = SimLoop(Plant(udds, 'averaged'), hail=True, duration_s=60.0)
+    hail = SimLoop(make_plant(udds, 'averaged'), hail=True, duration_s=60.0)
     d = hail.start()
     while d is not None:
         d = hail.on_feedback(r.PackFeedback(d.stamp_ns, d.twin_voltage_v, d.current_a, 25.0))

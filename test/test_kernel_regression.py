@@ -11,10 +11,9 @@ import pytest
 
 from hail_msgs_py import records as r
 from hail_sim.config import load_trial
-from hail_sim.plant import Plant
+from hail_sim.vehicles import make_plant
 from hail_sim.sim_loop import SimLoop
 
-make_plant = Plant
 
 PURE = {
     # name: (trial, fidelity, sim seconds, external pack voltage)

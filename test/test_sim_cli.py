@@ -15,9 +15,9 @@ from hail_msgs_py.configio import builtin_config_dir
 
 def test_run_writes_outputs(tmp_path, capsys):
     from hail_sim.config import load_trial
-    from hail_sim.plant import Plant
+    from hail_sim.vehicles import make_plant
 
-    Plant(load_trial('uuv_lwv_3kt_demo')).advance_io_period(1)  # compile outside the timed run
+    make_plant(load_trial('uuv_lwv_3kt_demo')).advance_io_period(1)  # compile outside the timed run
     out = tmp_path / 'run'
     rc = cli.main(['run', 'uuv_lwv_3kt_demo', '--out', str(out), '--duration', '6'])
     assert rc == 0

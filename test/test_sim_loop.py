@@ -9,7 +9,7 @@ import yaml
 
 from hail_msgs_py import records as r
 from hail_sim.config import load_trial, trial_from_dict
-from hail_sim.plant import Plant
+from hail_sim.vehicles import make_plant
 from hail_sim.sim_loop import (FINISH_BRIDGE, FINISH_DURATION, LoopProtocolError, SimLoop)
 from hail_msgs_py.snapshot import SnapshotStore, SnapshotError, config_hash, load_snapshot
 
@@ -18,7 +18,7 @@ DEMO = 'uuv_lwv_3kt_demo'
 
 def _loop(hail, duration=60.0, fidelity='averaged', rt=None):
     rt = rt or load_trial(DEMO)
-    return SimLoop(Plant(rt, fidelity), hail=hail, duration_s=duration)
+    return SimLoop(make_plant(rt, fidelity), hail=hail, duration_s=duration)
 
 
 def _ideal_bridge(d: r.PackCurrentDemand) -> r.PackFeedback:
@@ -140,7 +140,7 @@ def test_step_index_past_2_to_32_shows_no_anomaly(tmp_path):
     trial.update(mission=str(tmp_path / 'long.yaml'))
     trial['sim'].update(fidelity='switching')
     rt = trial_from_dict(trial, base_dir=tmp_path)
-    a = SimLoop(Plant(rt, 'switching'), hail=True)
+    a = SimLoop(make_plant(rt, 'switching'), hail=True)
     _run_hail(a, limit=2000)  # reach cruise
     arrays = a.state_arrays()
     n_sub = a.plant.n_sub
@@ -150,7 +150,7 @@ def test_step_index_past_2_to_32_shows_no_anomaly(tmp_path):
     shifted['plant_XI'][0] = jump_period * n_sub  # step index k
     shifted['plant_XI'][5] = jump_period  # period counter
     shifted['loop_LI'][0] = (jump_period - 1) * a.period_ns
-    b = SimLoop(Plant(rt, 'switching'), hail=True)
+    b = SimLoop(make_plant(rt, 'switching'), hail=True)
     b.restore_arrays(shifted)
     d = b.start()
     stamps, currents = [], []

@@ -9,7 +9,7 @@ from harness import python_module, spin_until
 from hail_msgs_py import records as r
 from hail_msgs_py.ros import RecordPublisher, create_record_subscription
 from hail_sim.config import load_trial
-from hail_sim.plant import Plant
+from hail_sim.vehicles import make_plant
 from hail_sim.sim_loop import SimLoop
 
 TRIAL = 'uuv_lwv_3kt_demo'
@@ -46,7 +46,7 @@ class BridgePeer:
 
 def reference_loop(duration, scale=1.0):
     """The same lockstep run in-process, with the wire's float32 rounding of the voltage."""
-    loop = SimLoop(Plant(load_trial(TRIAL), 'averaged'), hail=True, duration_s=duration)
+    loop = SimLoop(make_plant(load_trial(TRIAL), 'averaged'), hail=True, duration_s=duration)
     d = loop.start()
     while d is not None:
         v = float(np.float32(scale * float(np.float32(d.twin_voltage_v))))
@@ -66,7 +66,7 @@ def test_pure_asap_run_publishes_telemetry_and_matches_the_plant(rclpy_node, nod
     spin_until(rclpy_node, lambda: states and states[-1].stamp_ns == 20_000_000_000, 20, 'the last sample')
     # /clock keeps 5000 ticks for slow readers: this reader may still be working through them
     spin_until(rclpy_node, lambda: clocks and clocks[-1].stamp_ns == 20_000_000_000, 20, 'the last tick')
-    ref = SimLoop(Plant(load_trial(TRIAL), 'averaged'), hail=False, duration_s=20.0)
+    ref = SimLoop(make_plant(load_trial(TRIAL), 'averaged'), hail=False, duration_s=20.0)
     while ref.advance(100) is not None:
         pass
     assert res['battery_j'] == ref.energies()['battery_j']  # the same kernel, bit for bit

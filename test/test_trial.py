@@ -154,9 +154,9 @@ def test_killed_sim_is_restarted_from_its_snapshot_and_the_trial_completes(node_
     assert run['outcome'] == 'complete' and run['restarts'] == 1
     assert run['sim']['resumed_from'] and run['sim']['periods'] == 1200
     from hail_sim.config import load_trial
-    from hail_sim.plant import Plant
+    from hail_sim.vehicles import make_plant
     from hail_sim.sim_loop import SimLoop
-    ref = SimLoop(Plant(load_trial(path), 'averaged'), hail=False, duration_s=12.0)
+    ref = SimLoop(make_plant(load_trial(path), 'averaged'), hail=False, duration_s=12.0)
     while ref.advance(100) is not None:
         pass
     assert run['sim']['charge_c'] == ref.energies()['charge_c']  # bit-identical to an unbroken run

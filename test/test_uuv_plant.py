@@ -8,7 +8,8 @@ import pytest
 from hail_sim import uuv_kernel as K
 from hail_sim.battery import X_SOC
 from hail_sim.config import load_trial
-from hail_sim.plant import Plant, SimulationError
+from hail_sim.plant_base import SimulationError
+from hail_sim.vehicles import make_plant
 
 
 @pytest.fixture(scope='module')
@@ -35,7 +36,7 @@ def test_pmsm_steady_state_torque_and_power(lwv):
     """Hysteresis-regulated PMSM at a locked speed: mean iq = Te*/(1.5 (P/2) lambda), id ~ 0, mean
     torque = Te*, and the bus power equals the analytic steady state (shaft + copper + conduction)."""
     te_ref, wm = 0.9, 200.0  # below the field-weakening speed
-    p = Plant(lwv, 'switching')
+    p = make_plant(lwv, 'switching')
     _hold(p, te_ref, wm)
     p.advance_io_period(20)  # settle the current loop
     iq_ref = te_ref / (1.5 * 2 * 0.156)
@@ -63,7 +64,7 @@ def test_pmsm_steady_state_torque_and_power(lwv):
     p_bus = np.mean(out['p_bus'])
     assert p_bus == pytest.approx(p_shaft + p_cu + p_inv, rel=2e-3)
     # the averaged plant at the same operating point
-    a = Plant(lwv, 'averaged')
+    a = make_plant(lwv, 'averaged')
     _hold(a, te_ref, wm)
     oa = a.advance_io_period(10)
     assert oa['iq'][-1] == pytest.approx(iq_ref, rel=1e-12)
@@ -74,7 +75,7 @@ def test_pmsm_steady_state_torque_and_power(lwv):
 
 
 def test_current_limit_and_torque_limit(lwv):
-    p = Plant(lwv, 'switching')
+    p = make_plant(lwv, 'switching')
     p.P[K.P_KP] = 50.0  # an aggressive speed loop from rest saturates the torque command
     out = p.advance_io_period(500)
     assert np.max(out['torque_cmd']) == pytest.approx(3.0)
@@ -86,7 +87,7 @@ def test_current_limit_and_torque_limit(lwv):
 
 @pytest.mark.parametrize('fidelity', ['switching', 'averaged'])
 def test_energy_balance(lwv, fidelity):
-    p = Plant(lwv, fidelity)
+    p = make_plant(lwv, fidelity)
     n = int(round(20.0 / p.io_period))
     p.advance_io_period(n)
     e = p.energies()
@@ -106,7 +107,7 @@ def test_energy_balance(lwv, fidelity):
 
 
 def _steady(rt, fidelity, seconds):
-    p = Plant(rt, fidelity)
+    p = make_plant(rt, fidelity)
     n = int(round(seconds / p.io_period))
     tail = int(round(10.0 / p.io_period))
     p.advance_io_period(n - tail)
@@ -135,12 +136,12 @@ def test_switching_agrees_with_averaged(name):
 
 
 def test_resume_bit_identical_and_batch_split(lwv):
-    a = Plant(lwv, 'switching')
+    a = make_plant(lwv, 'switching')
     a.advance_io_period(300)
     snap = a.snapshot()
     ref = a.advance_io_period(400).data.copy()
     ref_state = (a.X.copy(), a.XI.copy())
-    b = Plant(lwv, 'switching')
+    b = make_plant(lwv, 'switching')
     b.restore(snap)
     got = np.concatenate([b.advance_io_period(1).data.copy() for _ in range(400)])
     assert np.array_equal(ref, got)
@@ -148,11 +149,11 @@ def test_resume_bit_identical_and_batch_split(lwv):
     assert b.step_index == snap.step_index + 400 * b.n_sub
     assert got[-1, K.COL['t']] == b.step_index * 11e-6  # t = k * h, never accumulated
     with pytest.raises(ValueError):
-        Plant(lwv, 'averaged').restore(snap)
+        make_plant(lwv, 'averaged').restore(snap)
 
 
 def test_external_pack_voltage(lwv):
-    p = Plant(lwv, 'averaged')
+    p = make_plant(lwv, 'averaged')
     p.advance_io_period(2000)
     soc0 = p.soc
     v_ext = 26.5
@@ -174,7 +175,7 @@ def test_external_pack_voltage(lwv):
 
 
 def test_blow_up_stops_with_last_good_state(lwv):
-    p = Plant(lwv, 'switching')
+    p = make_plant(lwv, 'switching')
     p.advance_io_period(50)
     good = p.snapshot()
     p.P[K.P_EQ] = 1.2  # an unstable discrete current update
@@ -187,7 +188,7 @@ def test_blow_up_stops_with_last_good_state(lwv):
     assert p.step_index >= good.step_index
     assert np.all(np.isfinite(p.X))
     # runaway pack current trip
-    q = Plant(lwv, 'averaged')
+    q = make_plant(lwv, 'averaged')
     q.P[K.P_IPACKMAX] = 1.0
     with pytest.raises(SimulationError, match='pack current'):
         q.advance_io_period(5000)
@@ -196,7 +197,7 @@ def test_blow_up_stops_with_last_good_state(lwv):
 
 
 def test_soc_stop(mp5):
-    p = Plant(mp5, 'averaged')
+    p = make_plant(mp5, 'averaged')
     p.P[K.P_SOCSTOP] = 0.849
     out = p.advance_io_period(200000)
     assert p.status == K.ST_SOC_STOP
@@ -205,7 +206,7 @@ def test_soc_stop(mp5):
 
 def test_payload_schedule_power():
     rt = load_trial('uuv_lwv_survey_demo')
-    p = Plant(rt, 'averaged')
+    p = make_plant(rt, 'averaged')
 
     def pw(t):
         return K.payload_power(t, p.pl_t0, p.pl_t1, p.pl_rep, p.pl_p)
@@ -237,8 +238,8 @@ def test_mass_dynamics_option(tmp_path):
     assert np.mean(out['speed']) == pytest.approx(out['speed_cmd'][-1], rel=0.01)
     assert pw == pytest.approx(pw0, rel=0.01)
     # with mass the vehicle cannot jump to speed: it lags the algebraic model early on
-    p = Plant(rt, 'averaged')
-    p0 = Plant(load_trial('uuv_mp_3kt_12h'), 'averaged')
+    p = make_plant(rt, 'averaged')
+    p0 = make_plant(load_trial('uuv_mp_3kt_12h'), 'averaged')
     o = p.advance_io_period(100)['speed'][-1]
     o0 = p0.advance_io_period(100)['speed'][-1]
     assert o < o0
@@ -252,7 +253,7 @@ def test_field_weakening_at_the_voltage_limit():
     vlim = (168.0 - 2.0) / math.sqrt(3.0)
     res = {}
     for fid in ('switching', 'averaged'):
-        p = Plant(rt, fid)
+        p = make_plant(rt, fid)
         _hold(p, 0.9, 334.0)
         p.advance_io_period(int(0.2 / p.io_period))
         out = p.advance_io_period(int(0.5 / p.io_period))
@@ -279,8 +280,8 @@ def test_long_io_period_keeps_the_speed_loop_stable(name):
     from hail_sim.config import trial_from_dict
     tr = yaml.safe_load((builtin_config_dir('trials') / f'{name}.yaml').read_text())
     tr['sim'].update(averaged_io_period='500 ms')
-    long = Plant(trial_from_dict(tr, base_dir=builtin_config_dir('trials')), 'averaged')
-    short = Plant(load_trial(name), 'averaged')
+    long = make_plant(trial_from_dict(tr, base_dir=builtin_config_dir('trials')), 'averaged')
+    short = make_plant(load_trial(name), 'averaged')
     assert long.io_period == pytest.approx(0.5) and short.io_period == pytest.approx(0.01)
     out = long.advance_io_period(1200)                   # 600 s
     short.advance_io_period(60000)

@@ -1,13 +1,15 @@
 """Compiled HEV plant kernel (numba, ``nogil``): induction machine FOC drive, transmission, vehicle,
 driver, pack. docs/models.md, HEV section; the cell equations come from :mod:`hail_sim.battery`, the
-status codes and the per-period structure from :mod:`hail_sim.uuv_kernel`.
+status codes, the shared helpers and the per-period structure from :mod:`hail_sim.kernel_common`.
 
 State arrays as the UUV kernel: ``X`` (float64, :data:`X_SIZE`), ``XI`` (int64, :data:`XI_SIZE`:
 step index ``k``, the three switch states, the schedule segment, the period counter, the status,
 the gear, the step at which a shift's torque interruption ends, the shift count); ``t = k h``.
-``P[P_PP]`` (pole pairs), ``P[P_HRCDA]`` (0.5 rho Cd A) and ``X[X_TH]`` (rotor electrical angle)
-sit at the same indices as in the UUV kernel, and the first :data:`N_COMMON` output columns are the
-UUV kernel's columns in its order, so code written against the UUV layout reads the HEV plant too.
+The index constants (``P_*``, ``X_*``, ``XI_*``, output columns ``O_*``) come from the layouts
+:data:`P_LAYOUT`, :data:`X_LAYOUT`, :data:`XI_LAYOUT` and :data:`OUT_LAYOUT`
+(:class:`hail_sim.layout.Layout`): the int state starts with, and the output columns start with,
+:mod:`hail_sim.kernel_common`'s common slots (the first :data:`N_COMMON` columns are the UUV
+plant's columns in its order).
 
 Per I/O period (both fidelities): the driver (velocity PI on the schedule plus the schedule's
 acceleration times the effective mass) gives a wheel force demand; positive: motor torque through
@@ -29,9 +31,14 @@ Per plant step:
   field frame), the rotor flux in the field frame by its exact ZOH solution (so orientation transients
   and flux build-up are kept), quasi-steady losses, the mean conduction loss of a sinusoidal current.
 
-Caching: numba's cache watches this file only; after editing battery.py or the constants imported
-from uuv_kernel.py, touch this file (or remove ``__pycache__/hev_kernel*.nb*``).
+Caching: numba's cache watches this file only; after editing battery.py or kernel_common.py,
+touch this file (or remove ``__pycache__/hev_kernel*.nb*``).
 """
+
+# The index constants (P_*, X_*, XI_*, O_*) are made from the layouts below (layout.export):
+# ruff cannot see them (F821); numba resolves them as module-level ints, and an unknown one fails
+# at compile.
+# ruff: noqa: F821
 
 from __future__ import annotations
 
@@ -40,11 +47,11 @@ import math
 import numpy as np
 from numba import njit
 
-from .battery import X_SIZE as CELL_X_SIZE, X_SOC, X_TEMP, cell_advance, cell_ocv, cell_thevenin
-from .uuv_kernel import (
+from .battery import X_SIZE as CELL_X_SIZE, X_SOC, X_TEMP, cell_thevenin
+from .kernel_common import (
     MODE_AVERAGED,
     MODE_SWITCHING,
-    OUT_COLUMNS as UUV_OUT_COLUMNS,
+    OUT_COMMON,
     ST_COLLAPSE,
     ST_NONFINITE,
     ST_OK,
@@ -52,130 +59,138 @@ from .uuv_kernel import (
     ST_RUNAWAY,
     ST_SOC_STOP,
     STATUS_TEXT,
+    XI_COMMON,
     hysteresis_inverter,
+    pack_model_voltage,
+    pack_period,
+    period_status,
+    rollback,
 )
+from .layout import Layout, export
 
-# ---- parameter array P ------------------------------------------------------------------------
-P_H = 0
-P_TIO = 1
-P_RS = 2
-P_RR = 3
-P_LM = 4
-P_LS = 5
-P_PP = 6  # pole pairs (same index as the UUV kernel)
-P_JM = 7
-P_LR = 8
-P_LAMR = 9  # rated rotor flux
-P_WBASE = 10  # base shaft speed
-P_TMAX = 11
-P_PMAX = 12
-P_IMAX = 13
-P_BAND = 14
-P_RIGBT = 15
-P_VIGBT = 16
-P_KP = 17
-P_KI = 18
-P_MASS = 19
-P_RW = 20
-P_HRCDA = 21  # 0.5 rho Cd A (same index as the UUV kernel)
-P_CRR = 22
-P_GRAV = 23
-P_FD = 24
-P_ETAFD = 25
-P_NGEAR = 26
-P_UPSHIFT = 27
-P_DNSHIFT = 28
-P_TSHIFT = 29
-P_JW = 30
-P_PREGEN = 31
-P_IREGEN = 32
-P_VREGEN = 33
-P_TBRAKE = 34  # friction brake torque, all wheels
-P_FMAX = 35
-P_PACC = 36
-P_NSER = 37
-P_MPAR = 38
-P_AMB = 39
-P_IPACKMAX = 40
-P_VMINCELL = 41
-P_SOCSTOP = 42
-P_GRADE = 43
-P_FF = 44
-P_WMAX = 45
-P_RIPPLE = 62  # 1: the averaged plant books the switching plant's mean hysteresis-ripple losses
-P_TRIM = 63  # mean-current trim gain per I/O period (switching; 0 = plain hysteresis)
-P_RATIO0 = 46  # 8 gear ratios
-P_ETA0 = 54  # 8 gear efficiencies
-P_SIZE = 64
 MAX_GEARS = 8
 
+# ---- parameter array P ------------------------------------------------------------------------
+P_LAYOUT = Layout(
+    'P_',
+    'H',
+    'TIO',
+    'RS',
+    'RR',
+    'LM',
+    'LS',
+    'PP',  # pole pairs
+    'JM',
+    'LR',
+    'LAMR',  # rated rotor flux
+    'WBASE',  # base shaft speed
+    'TMAX',
+    'PMAX',
+    'IMAX',
+    'BAND',
+    'RIGBT',
+    'VIGBT',
+    'KP',
+    'KI',
+    'MASS',
+    'RW',
+    'HRCDA',  # 0.5 rho Cd A
+    'CRR',
+    'GRAV',
+    'FD',
+    'ETAFD',
+    'NGEAR',
+    'UPSHIFT',
+    'DNSHIFT',
+    'TSHIFT',
+    'JW',
+    'PREGEN',
+    'IREGEN',
+    'VREGEN',
+    'TBRAKE',  # friction brake torque, all wheels
+    'FMAX',
+    'PACC',
+    'NSER',
+    'MPAR',
+    'AMB',
+    'IPACKMAX',
+    'VMINCELL',
+    'SOCSTOP',
+    'GRADE',
+    'FF',
+    'WMAX',
+    ('RATIO0', MAX_GEARS),  # gear ratios
+    ('ETA0', MAX_GEARS),  # gear efficiencies
+    'RIPPLE',  # 1: the averaged plant books the switching plant's mean hysteresis-ripple losses
+    'TRIM',  # mean-current trim gain per I/O period (switching; 0 = plain hysteresis)
+)
+
 # ---- float state X ----------------------------------------------------------------------------
-X_LSA = 0  # stator flux, stationary alpha (switching) / unused (averaged)
-X_LSB = 1
-X_WM = 2  # motor shaft speed
-X_TH = 3  # rotor electrical angle (telemetry; same index as the UUV kernel)
-X_LRA = 4  # rotor flux: stationary alpha/beta (switching), field-frame d/q (averaged)
-X_LRB = 5
-X_CE = 6  # cos / sin of the field angle theta_e
-X_SE = 7
-X_V = 8  # vehicle speed
-X_INT = 9
-X_IDREF = 10
-X_IQREF = 11
-X_TEREF = 12
-X_IBAT = 13
-X_VBAT = 14
-X_DIST = 15
-X_FBRAKE = 16
-X_LAMREF = 17
-X_WSL = 18
-X_E_BAT = 19
-X_E_BUS = 20
-X_Q_BAT = 21
-X_E_ACC = 22
-X_E_CUS = 23
-X_E_CUR = 24
-X_E_INV = 25
-X_E_SHAFT = 26
-X_E_TRANS = 27
-X_E_WHEEL = 28
-X_E_AERO = 29
-X_E_ROLL = 30
-X_E_GRADE = 31
-X_E_BRAKE = 32
-X_E_SHIFT = 33
-X_E_BATLOSS = 34
-X_E_REGEN = 35  # energy into the pack while charging (negative part of v i)
-X_ERR2 = 36  # integral of (v - v_cmd)^2 dt
-X_TE = 37  # last mean electromagnetic torque
-X_WMAG = 38  # magnetic energy at the end of the last period (averaged bookkeeping)
-X_FCMD = 39
-X_DTRIM = 40  # field-frame reference trims of the hysteresis loop (switching)
-X_QTRIM = 41
-X_E_SHAFT_ABS = 42  # integral of |Te omega_m|: the power through the driveline either way
-X_CELL = 43
-X_SIZE = X_CELL + CELL_X_SIZE
+X_LAYOUT = Layout(
+    'X_',
+    'LSA',  # stator flux, stationary alpha (switching) / unused (averaged)
+    'LSB',
+    'WM',  # motor shaft speed
+    'TH',  # rotor electrical angle (telemetry)
+    'LRA',  # rotor flux: stationary alpha/beta (switching), field-frame d/q (averaged)
+    'LRB',
+    'CE',  # cos / sin of the field angle theta_e
+    'SE',
+    'V',  # vehicle speed
+    'INT',
+    'IDREF',
+    'IQREF',
+    'TEREF',
+    'IBAT',
+    'VBAT',
+    'DIST',
+    'FBRAKE',
+    'LAMREF',
+    'WSL',
+    'E_BAT',
+    'E_BUS',
+    'Q_BAT',
+    'E_ACC',
+    'E_CUS',
+    'E_CUR',
+    'E_INV',
+    'E_SHAFT',
+    'E_TRANS',
+    'E_WHEEL',
+    'E_AERO',
+    'E_ROLL',
+    'E_GRADE',
+    'E_BRAKE',
+    'E_SHIFT',
+    'E_BATLOSS',
+    'E_REGEN',  # energy into the pack while charging (negative part of v i)
+    'ERR2',  # integral of (v - v_cmd)^2 dt
+    'TE',  # last mean electromagnetic torque
+    'WMAG',  # magnetic energy at the end of the last period (averaged bookkeeping)
+    'FCMD',
+    'DTRIM',  # field-frame reference trims of the hysteresis loop (switching)
+    'QTRIM',
+    'E_SHAFT_ABS',  # integral of |Te omega_m|: the power through the driveline either way
+    ('CELL', CELL_X_SIZE),  # the cell state (hail_sim.battery)
+)
 
-# ---- int state XI -----------------------------------------------------------------------------
-XI_K = 0
-XI_SA = 1
-XI_SB = 2
-XI_SC = 3
-XI_SEG = 4
-XI_PERIOD = 5
-XI_STATUS = 6
-XI_GEAR = 7  # 0-based
-XI_SHIFT_END = 8
-XI_NSHIFT = 9
-XI_SIZE = 10
+# ---- int state XI: the common slots (kernel_common), then the transmission's -----------------
+XI_LAYOUT = XI_COMMON.extend(
+    'GEAR',  # 0-based
+    'SHIFT_END',  # step at which a shift's torque interruption ends
+    'NSHIFT',
+)
 
-# ---- output columns: the UUV kernel's, then the HEV's own -------------------------------------
-N_COMMON = len(UUV_OUT_COLUMNS)
-OUT_COLUMNS = UUV_OUT_COLUMNS + ('gear', 'lambda_r', 'f_brake', 'f_cmd', 'distance', 'grade', 'p_acc')
-N_OUT = len(OUT_COLUMNS)
-COL = {name: i for i, name in enumerate(OUT_COLUMNS)}
+# ---- output columns: the common ones (kernel_common), then the HEV's own ----------------------
+OUT_LAYOUT = OUT_COMMON.extend('gear', 'lambda_r', 'f_brake', 'f_cmd', 'distance', 'grade', 'p_acc')
 # in the common columns: 'iq'/'id' are the field-frame stator currents, 'p_payload' the accessories,
 # 'torque_cmd' the motor torque command
+
+export(globals(), P_LAYOUT, X_LAYOUT, XI_LAYOUT, OUT_LAYOUT)
+OUT_COLUMNS = OUT_LAYOUT.names
+N_OUT = OUT_LAYOUT.size
+N_COMMON = OUT_COMMON.size
+COL = dict(OUT_LAYOUT.index)
 
 SQ3_2 = math.sqrt(3.0) / 2.0
 INV_SQ3 = 1.0 / math.sqrt(3.0)
@@ -235,6 +250,48 @@ def road_forces(P, v, grade):
     f_roll = P[P_CRR] * mg * math.cos(th) if v > 0.0 else 0.0
     f_grade = mg * math.sin(th)
     return f_aero, f_roll, f_grade
+
+
+@njit(cache=True, nogil=True, inline='always')
+def vehicle_step(te, wm, v, g, eta, rw, hrcda, f_roll0, f_grade, f_brake, h_m, acc):
+    """One plant step of the driveline and the vehicle (rigid in gear, explicit, both fidelities) at
+    motor torque ``te`` and shaft speed ``wm``: the new vehicle speed (>= 0), and the step's power
+    sums ``acc`` (see :func:`book_vehicle_energies`) advanced."""
+    esh, eabs, ewh, etr, eaero, eroll, egr, ebr = acc
+    fw = wheel_force(te, g, eta, rw)
+    f_aero = hrcda * v * v
+    f_roll = f_roll0 if v > 0.0 else 0.0
+    esh += te * wm
+    eabs += abs(te * wm)
+    ewh += fw * v
+    etr += te * wm - fw * v
+    eaero += f_aero * v
+    eroll += f_roll * v
+    egr += f_grade * v
+    ebr += f_brake * v
+    v1 = v + h_m * (fw - f_aero - f_roll - f_grade - f_brake)
+    if v1 < 0.0:
+        v1 = 0.0
+    return v1, (esh, eabs, ewh, etr, eaero, eroll, egr, ebr)
+
+
+# the power sums of vehicle_step, zero
+VEHICLE_ACC0 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@njit(cache=True, nogil=True, inline='always')
+def book_vehicle_energies(X, acc, h):
+    """Add the power sums of a period's steps (times the step ``h``) to the energy integrals:
+    shaft, |shaft|, transmission loss, wheel, aerodynamic, rolling, grade, friction brake."""
+    esh, eabs, ewh, etr, eaero, eroll, egr, ebr = acc
+    X[X_E_SHAFT] += esh * h
+    X[X_E_SHAFT_ABS] += eabs * h
+    X[X_E_TRANS] += etr * h
+    X[X_E_WHEEL] += ewh * h
+    X[X_E_AERO] += eaero * h
+    X[X_E_ROLL] += eroll * h
+    X[X_E_GRADE] += egr * h
+    X[X_E_BRAKE] += ebr * h
 
 
 @njit(cache=True, nogil=True)
@@ -335,14 +392,7 @@ def _steps_switching(P, X, XI, vdc, ids_c, iqs_c, wsl, f_brake, grade, n_sub):
     einv = 0.0
     ecus = 0.0
     ecur = 0.0
-    esh = 0.0
-    eabs = 0.0
-    etr = 0.0
-    ewh = 0.0
-    eaero = 0.0
-    eroll = 0.0
-    egr = 0.0
-    ebr = 0.0
+    acc = VEHICLE_ACC0
     te_sum = 0.0
     for _ in range(n_sub):
         isa = (lr * lsa - lm * lra) / dd
@@ -406,22 +456,7 @@ def _steps_switching(P, X, XI, vdc, ids_c, iqs_c, wsl, f_brake, grade, n_sub):
         lsb = lsb1
         lra = lra1
         lrb = lrb1
-        # driveline and vehicle (rigid in gear), explicit
-        fw = wheel_force(te, g, eta, rw)
-        f_aero = hrcda * v * v
-        f_roll = f_roll0 if v > 0.0 else 0.0
-        esh += te * wm
-        eabs += abs(te * wm)
-        ewh += fw * v
-        etr += te * wm - fw * v
-        eaero += f_aero * v
-        eroll += f_roll * v
-        egr += f_grade * v
-        ebr += f_brake * v
-        v1 = v + h_m * (fw - f_aero - f_roll - f_grade - f_brake)
-        if v1 < 0.0:
-            v1 = 0.0
-        v = v1
+        v, acc = vehicle_step(te, wm, v, g, eta, rw, hrcda, f_roll0, f_grade, f_brake, h_m, acc)
         wm = g_rw * v
         # field angle (rotor speed + commanded slip) and rotor angle
         dth = (wr + wsl) * h
@@ -453,14 +488,7 @@ def _steps_switching(P, X, XI, vdc, ids_c, iqs_c, wsl, f_brake, grade, n_sub):
     X[X_E_CUS] += 1.5 * rs * ecus * h
     X[X_E_CUR] += 1.5 * rr * ecur * h
     X[X_E_INV] += einv * h
-    X[X_E_SHAFT] += esh * h
-    X[X_E_SHAFT_ABS] += eabs * h
-    X[X_E_TRANS] += etr * h
-    X[X_E_WHEEL] += ewh * h
-    X[X_E_AERO] += eaero * h
-    X[X_E_ROLL] += eroll * h
-    X[X_E_GRADE] += egr * h
-    X[X_E_BRAKE] += ebr * h
+    book_vehicle_energies(X, acc, h)
     return ebus * h, te_sum / n_sub
 
 
@@ -520,14 +548,7 @@ def _steps_averaged(P, X, XI, ids, iqs, wsl, f_brake, grade, n_sub):
     f_grade = mg * math.sin(thg)
     hrcda = P[P_HRCDA]
     ecur = 0.0
-    esh = 0.0
-    eabs = 0.0
-    etr = 0.0
-    ewh = 0.0
-    eaero = 0.0
-    eroll = 0.0
-    egr = 0.0
-    ebr = 0.0
+    acc = VEHICLE_ACC0
     te_sum = 0.0
     for _ in range(n_sub):
         ird = (lrd - lm * ids) / lr
@@ -535,20 +556,7 @@ def _steps_averaged(P, X, XI, ids, iqs, wsl, f_brake, grade, n_sub):
         ecur += ird * ird + irq * irq
         te = kte * (lrd * iqs - lrq * ids)
         te_sum += te
-        fw = wheel_force(te, g, eta, rw)
-        f_aero = hrcda * v * v
-        f_roll = f_roll0 if v > 0.0 else 0.0
-        esh += te * wm
-        eabs += abs(te * wm)
-        ewh += fw * v
-        etr += te * wm - fw * v
-        eaero += f_aero * v
-        eroll += f_roll * v
-        egr += f_grade * v
-        ebr += f_brake * v
-        v1 = v + h_m * (fw - f_aero - f_roll - f_grade - f_brake)
-        if v1 < 0.0:
-            v1 = 0.0
+        v1, acc = vehicle_step(te, wm, v, g, eta, rw, hrcda, f_roll0, f_grade, f_brake, h_m, acc)
         th += pp * wm * h
         v = v1
         wm = g_rw * v
@@ -568,21 +576,14 @@ def _steps_averaged(P, X, XI, ids, iqs, wsl, f_brake, grade, n_sub):
     e_cus = (1.5 * rs * i2 + rs * b2) * h * n_sub
     e_cur = 1.5 * rr * ecur * h + rr * (lm / lr) * (lm / lr) * b2 * h * n_sub
     e_inv = pinv * h * n_sub
-    e_sh = esh * h
+    e_sh = acc[0] * h
     w_mag = magnetic_energy_field_frame(P, ids, iqs, lrd, lrq)
     ebus = e_cus + e_cur + e_inv + e_sh + (w_mag - X[X_WMAG])
     X[X_WMAG] = w_mag
     X[X_E_CUS] += e_cus
     X[X_E_CUR] += e_cur
     X[X_E_INV] += e_inv
-    X[X_E_SHAFT] += e_sh
-    X[X_E_SHAFT_ABS] += eabs * h
-    X[X_E_TRANS] += etr * h
-    X[X_E_WHEEL] += ewh * h
-    X[X_E_AERO] += eaero * h
-    X[X_E_ROLL] += eroll * h
-    X[X_E_GRADE] += egr * h
-    X[X_E_BRAKE] += ebr * h
+    book_vehicle_energies(X, acc, h)
     return ebus, te_sum / n_sub
 
 
@@ -607,11 +608,13 @@ def rotor_flux_magnitude(X):
 
 
 @njit(cache=True, nogil=True)
-def advance_periods(mode, P, CP, X, XI, sp_t, sp_v, sp_g, n_sub, n_periods, ext_v, out, bx, bxi):
-    """Advance ``n_periods`` I/O periods of ``n_sub`` steps. ``ext_v[j]``: external pack voltage for
-    period j (NaN: the internal pack). Writes ``out[j, :]``; returns the periods completed. On a
-    numerical failure the state is restored to the start of the failing period and ``XI[XI_STATUS]``
-    says why (the UUV kernel's codes)."""
+def advance_periods(mode, P, CP, X, XI, inputs, n_sub, n_periods, ext_v, out, bx, bxi):
+    """Advance ``n_periods`` I/O periods of ``n_sub`` steps. ``inputs``: the drive cycle's arrays
+    (:data:`INPUTS`, in that order). ``ext_v[j]``: external pack voltage for period j (NaN: the
+    internal pack). Writes ``out[j, :]``; returns the periods completed. On a numerical failure the
+    state is restored to the start of the failing period and ``XI[XI_STATUS]`` says why (the
+    :mod:`hail_sim.kernel_common` codes)."""
+    sp_t, sp_v, sp_g = inputs
     h = P[P_H]
     tio = P[P_TIO]
     nser = P[P_NSER]
@@ -718,83 +721,67 @@ def advance_periods(mode, P, CP, X, XI, sp_t, sp_v, sp_g, n_sub, n_periods, ext_
             rp = nser * r / mpar
             disc = vo * vo - 4.0 * rp * p_tot
             if disc <= 0.0:
-                X[:] = bx
-                XI[:] = bxi
-                XI[XI_STATUS] = ST_COLLAPSE
+                rollback(X, XI, bx, bxi, ST_COLLAPSE)
                 return j
             ib = 2.0 * p_tot / (vo + math.sqrt(disc))
             vb = vo - rp * ib
             vmodel = vb
             if vb < nser * P[P_VMINCELL]:
-                X[:] = bx
-                XI[:] = bxi
-                XI[XI_STATUS] = ST_COLLAPSE
+                rollback(X, XI, bx, bxi, ST_COLLAPSE)
                 return j
         else:
             vb = ve
             ib = p_tot / vb
-            e, r = cell_thevenin(CP, xc)
-            vmodel = nser * (e - r * ib / mpar)
-        voc = nser * cell_ocv(CP, xc)
-        cell_advance(CP, xc, ib / mpar, tio, P[P_AMB])
+            vmodel = pack_model_voltage(CP, xc, nser, mpar, ib)
+        e_bat, q_bat, e_batloss = pack_period(CP, xc, nser, mpar, tio, P[P_AMB], ib, vb, vmodel)
         X[X_IBAT] = ib
         X[X_VBAT] = vb
         X[X_E_BUS] += ebus
-        X[X_E_BAT] += vb * ib * tio
+        X[X_E_BAT] += e_bat
         if ib < 0.0:
-            X[X_E_REGEN] -= vb * ib * tio
-        X[X_Q_BAT] += ib * tio
+            X[X_E_REGEN] -= e_bat
+        X[X_Q_BAT] += q_bat
         X[X_E_ACC] += P[P_PACC] * tio
-        X[X_E_BATLOSS] += (voc - vmodel) * ib * tio
+        X[X_E_BATLOSS] += e_batloss
         XI[XI_PERIOD] += 1
         ids_a, iqs_a = stator_current_field_frame(P, X, mode)
-        status = ST_OK
-        if not (
-            math.isfinite(X[X_LSA])
-            and math.isfinite(X[X_LRA])
-            and math.isfinite(X[X_LRB])
-            and math.isfinite(v)
-            and math.isfinite(ib)
-            and math.isfinite(xc[X_SOC])
-        ):
-            status = ST_NONFINITE
-        elif ids_a * ids_a + iqs_a * iqs_a > 4.0 * imax * imax:
-            status = ST_RUNAWAY
-        elif abs(ib) > P[P_IPACKMAX]:
-            status = ST_PACK_TRIP
+        i2 = ids_a * ids_a + iqs_a * iqs_a
+        status = period_status(X[X_LSA], X[X_LRA], X[X_LRB], v, ib, xc[X_SOC], i2, imax, P[P_IPACKMAX])
         if status != ST_OK:
-            X[:] = bx
-            XI[:] = bxi
-            XI[XI_STATUS] = status
+            rollback(X, XI, bx, bxi, status)
             return j
         o = out[j]
-        o[0] = XI[XI_K] * h
-        o[1] = v
-        o[2] = vcmd
-        o[3] = X[X_WM]
-        o[4] = te
-        o[5] = iqs_a
-        o[6] = ids_a
-        o[7] = pbus
-        o[8] = vb * ib
-        o[9] = ib
-        o[10] = vb
-        o[11] = xc[X_SOC]
-        o[12] = xc[X_TEMP]
-        o[13] = P[P_PACC]
-        o[14] = vmodel
-        o[15] = teref
-        o[16] = XI[XI_GEAR] + 1
-        o[17] = rotor_flux_magnitude(X)
-        o[18] = f_brake
-        o[19] = fcmd
-        o[20] = X[X_DIST]
-        o[21] = grade
-        o[22] = P[P_PACC]
+        o[O_T] = XI[XI_K] * h
+        o[O_SPEED] = v
+        o[O_SPEED_CMD] = vcmd
+        o[O_OMEGA_M] = X[X_WM]
+        o[O_TORQUE] = te
+        o[O_IQ] = iqs_a
+        o[O_ID] = ids_a
+        o[O_P_BUS] = pbus
+        o[O_P_BAT] = vb * ib
+        o[O_I_BAT] = ib
+        o[O_V_BAT] = vb
+        o[O_SOC] = xc[X_SOC]
+        o[O_TEMP_C] = xc[X_TEMP]
+        o[O_P_PAYLOAD] = P[P_PACC]
+        o[O_V_PACK_MODEL] = vmodel
+        o[O_TORQUE_CMD] = teref
+        o[O_GEAR] = XI[XI_GEAR] + 1
+        o[O_LAMBDA_R] = rotor_flux_magnitude(X)
+        o[O_F_BRAKE] = f_brake
+        o[O_F_CMD] = fcmd
+        o[O_DISTANCE] = X[X_DIST]
+        o[O_GRADE] = grade
+        o[O_P_ACC] = P[P_PACC]
         if xc[X_SOC] <= P[P_SOCSTOP]:
             XI[XI_STATUS] = ST_SOC_STOP
             return j + 1
     return n_periods
+
+
+# the drive cycle's input arrays, in the order of advance_periods' ``inputs``
+INPUTS = ('sp_t', 'sp_v', 'sp_g')
 
 
 def empty_state() -> tuple[np.ndarray, np.ndarray]:
@@ -803,6 +790,7 @@ def empty_state() -> tuple[np.ndarray, np.ndarray]:
 
 __all__ = [
     'advance_periods',
+    'INPUTS',
     'OUT_COLUMNS',
     'COL',
     'N_OUT',
@@ -810,5 +798,10 @@ __all__ = [
     'STATUS_TEXT',
     'MODE_SWITCHING',
     'MODE_AVERAGED',
+    'ST_OK',
     'ST_SOC_STOP',
+    'ST_NONFINITE',
+    'ST_RUNAWAY',
+    'ST_PACK_TRIP',
+    'ST_COLLAPSE',
 ]

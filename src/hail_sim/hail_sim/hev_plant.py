@@ -1,12 +1,14 @@
-"""HEV plant built from a validated trial (``kind: hev_vehicle``): the same per-I/O-period API as the
-UUV :class:`hail_sim.plant.Plant` (``Plant(rt)`` returns one of these for an HEV trial).
+"""HEV plant built from a validated trial (``kind: hev_vehicle``): the per-I/O-period API of
+:class:`hail_sim.plant_base.PlantBase` over :mod:`hail_sim.hev_kernel` (build it with
+:func:`hail_sim.vehicles.make_plant`).
 
-``advance_io_period(n_periods=1, external_pack_voltage=None)`` returns a :class:`HevPeriodOutputs`:
-``out[name]`` reads any column of :data:`hail_sim.hev_kernel.OUT_COLUMNS`; ``out.data`` holds the
-first :data:`~hail_sim.hev_kernel.N_COMMON` columns, which are the UUV plant's columns in the UUV
-order (``t, speed, speed_cmd, omega_m, torque, iq, id, p_bus, p_bat, i_bat, v_bat, soc, temp_c,
-p_payload, v_pack_model, torque_cmd``; here ``iq``/``id`` are the field-frame stator currents and
-``p_payload`` the accessory load), ``out.full`` all columns (adds ``gear`` (1-based),
+``advance_io_period(n_periods=1, external_pack_voltage=None)`` returns a
+:class:`~hail_sim.plant_base.PeriodOutputs`: ``out[name]`` reads any column of
+:data:`hail_sim.hev_kernel.OUT_COLUMNS`; ``out.data`` holds the first
+:data:`~hail_sim.hev_kernel.N_COMMON` columns, which are the UUV plant's columns in the UUV order
+(``t, speed, speed_cmd, omega_m, torque, iq, id, p_bus, p_bat, i_bat, v_bat, soc, temp_c, p_payload,
+v_pack_model, torque_cmd``; here ``iq``/``id`` are the field-frame stator currents and ``p_payload``
+the accessory load), ``out.full`` all columns (adds ``gear`` (1-based),
 ``lambda_r`` [Wb], ``f_brake`` [N] friction brake force, ``f_cmd`` [N] driver force demand,
 ``distance`` [m], ``grade``, ``p_acc`` [W]). Rows are views into a buffer reused by the next call.
 
@@ -23,28 +25,9 @@ import math
 import numpy as np
 
 from . import hev_kernel as K
-from .battery import X_TEMP, cell_ocv
+from .battery import cell_ocv
 from .config import ResolvedTrial
-from .plant import Plant
-
-
-class HevPeriodOutputs:
-    """Rows of per-period outputs; ``out['gear']`` gives a column (a view)."""
-
-    __slots__ = ('full', 'data')
-
-    def __init__(self, full: np.ndarray):
-        self.full = full
-        self.data = full[:, : K.N_COMMON]
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.full[:, K.COL[name]]
-
-    def __len__(self) -> int:
-        return self.full.shape[0]
-
-    def last(self) -> dict[str, float]:
-        return {n: float(self.full[-1, i]) for i, n in enumerate(K.OUT_COLUMNS)}
+from .plant_base import PlantBase
 
 
 def build_parameters(rt: ResolvedTrial, fidelity: str) -> tuple[np.ndarray, int]:
@@ -111,13 +94,11 @@ def build_parameters(rt: ResolvedTrial, fidelity: str) -> tuple[np.ndarray, int]
     return P, n_sub
 
 
-class HevPlant(Plant):
+class HevPlant(PlantBase):
     """The HEV plant of a resolved trial at one fidelity (see the module docstring)."""
 
     kind = 'hev_vehicle'
-    columns = K.OUT_COLUMNS
     kernel = K
-
     parameters = staticmethod(build_parameters)
 
     def _setup(self, rt: ResolvedTrial) -> None:
@@ -128,20 +109,13 @@ class HevPlant(Plant):
         self.sp_v = np.ascontiguousarray(cyc.speed, dtype=np.float64)
         self.sp_g = np.ascontiguousarray(cyc.grade, dtype=np.float64)
         self.X[K.X_CE] = 1.0
-        cell = self.X[K.X_CELL : K.X_CELL + 5]
-        self.X[K.X_VBAT] = rt.vehicle.pack.n_series * float(cell_ocv(self.CP, cell))
+        self.X[K.X_VBAT] = rt.vehicle.pack.n_series * float(cell_ocv(self.CP, self.cell))
 
     # state ---------------------------------------------------------------------------------
     @property
     def gear(self) -> int:
         """Engaged gear, 1-based."""
         return int(self.XI[K.XI_GEAR]) + 1
-
-    def pack_ocv(self) -> float:
-        return float(self.rt.vehicle.pack.n_series * cell_ocv(self.CP, self.X[K.X_CELL : K.X_CELL + 5]))
-
-    def cell_temperature(self) -> float:
-        return float(self.X[K.X_CELL + X_TEMP])
 
     def magnetic_energy(self) -> float:
         """Energy stored in the machine's inductances now [J]."""
@@ -198,23 +172,23 @@ class HevPlant(Plant):
     def shifts(self) -> int:
         return int(self.XI[K.XI_NSHIFT])
 
-    # stepping ------------------------------------------------------------------------------
-    outputs_class = HevPeriodOutputs
+    def run_summary(self, energies: dict[str, float]) -> dict:
+        """Drive-cycle figures: distance, consumption, trace miss, the seed's per-string charge."""
+        dist = self.distance_m()
+        m_par = self.rt.vehicle.pack.m_parallel
+        return {
+            'cycle': self.rt.mission.cycle,
+            'cycle_repeat': self.rt.mission.repeat,
+            'schedule_distance_km': self.cycle.distance_m / 1000.0,
+            'distance_km': dist / 1000.0,
+            'energy_wh_per_km': energies['battery_j'] / 3.6 / dist if dist > 0 else math.nan,
+            'trace_miss_kmh_rms': self.trace_miss_kmh(),
+            'net_charge_c': energies['charge_c'],
+            'charge_per_string_c': energies['charge_c'] / m_par,
+            'regen_wh': energies['regen_j'] / 3600.0,
+            'friction_brake_wh': energies['friction_brake_j'] / 3600.0,
+            'shifts': self.shifts(),
+        }
 
-    def _run_kernel(self, n: int, ext: np.ndarray) -> int:
-        return K.advance_periods(
-            self.mode,
-            self.P,
-            self.CP,
-            self.X,
-            self.XI,
-            self.sp_t,
-            self.sp_v,
-            self.sp_g,
-            self.n_sub,
-            n,
-            ext,
-            self._buf,
-            self._bx,
-            self._bxi,
-        )
+
+__all__ = ['HevPlant', 'build_parameters']

@@ -1,9 +1,9 @@
 """Pure-simulation runs: mission loop, decimated time series, summary, outputs.
 
-:func:`run` drives a :class:`hail_sim.plant.Plant` through its mission in chunks of I/O periods,
-keeps a decimated time series (one row per ``output.decimation_period``, the mean over that block
-of I/O periods; nothing per step or per period is kept), stops at the mission duration or the SOC
-stop, and returns a :class:`RunResult`.
+:func:`run` drives the trial's plant (:func:`hail_sim.vehicles.make_plant`) through its mission in
+chunks of I/O periods, keeps a decimated time series (one row per ``output.decimation_period``, the
+mean over that block of I/O periods; nothing per step or per period is kept), stops at the mission
+duration or the SOC stop, and returns a :class:`RunResult`.
 :func:`write_outputs` writes ``timeseries.npz`` (one array per column), ``summary.json`` and PNG plots.
 """
 
@@ -17,9 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import uuv_kernel as K
 from .config import ResolvedTrial
-from .plant import Plant, SimulationError
+from .kernel_common import ST_SOC_STOP
+from .plant_base import SimulationError
+from .vehicles import make_plant
 
 SOC_ENDURANCE = 0.2
 
@@ -62,7 +63,7 @@ def run(
     decimation_s: float | None = None,
 ) -> RunResult:
     """Run the trial's mission (or its first ``duration_s`` seconds)."""
-    plant = Plant(rt, fidelity)
+    plant = make_plant(rt, fidelity)
     fidelity = plant.fidelity
     tio = plant.io_period
     duration = rt.mission.duration if duration_s is None else min(duration_s, rt.mission.duration)
@@ -70,7 +71,7 @@ def run(
     dec = decimation_s if decimation_s is not None else rt.trial.output.decimation_period
     d_periods = max(1, int(round(dec / tio)))
     chunk = max(d_periods, int(round(chunk_s / tio)) // d_periods * d_periods)
-    columns = plant.columns  # the plant kind's output columns (UUV: uuv_kernel.OUT_COLUMNS)
+    columns = plant.columns  # the plant kind's output columns (its kernel's OUT_COLUMNS)
     n_col = len(columns)
     c_t = columns.index('t')
     # the decimated series is preallocated (its size is known): memory does not grow per step
@@ -96,7 +97,7 @@ def run(
                 error = str(e)
                 out = e.outputs
             got = len(out)
-            data = getattr(out, 'full', out.data)
+            data = out.full
             # decimate: one row per block of d_periods periods, the block mean (t: the block end);
             # chunks are whole blocks, so blocks never straddle two calls (the last may be partial)
             full = got // d_periods
@@ -117,7 +118,7 @@ def run(
                 if got:
                     v = data[got - 1, columns.index('speed')]
                     bar.set_postfix_str(f'SOC {plant.soc:.4f} v {v:.2f} m/s', refresh=False)
-            if plant.status == K.ST_SOC_STOP or rest or error:
+            if plant.status == ST_SOC_STOP or rest or error:
                 break
     finally:
         if bar is not None:
@@ -128,7 +129,7 @@ def run(
     run_length = plant.t
     en = plant.energies()
     soc_end = plant.soc
-    stop = 'error' if error else ('soc_stop' if plant.status == K.ST_SOC_STOP else 'duration')
+    stop = 'error' if error else ('soc_stop' if plant.status == ST_SOC_STOP else 'duration')
     steps = plant.step_index
     summary = {
         'trial': rt.trial.name,
@@ -148,8 +149,8 @@ def run(
         'charge_ah': en['charge_c'] / 3600.0,
         'start_soc': soc0,
         'end_soc': soc_end,
-        'end_open_circuit_voltage_v': _ocv(plant),
-        'end_cell_temperature_c': _cell_temperature(plant),
+        'end_open_circuit_voltage_v': plant.pack_ocv(),
+        'end_cell_temperature_c': plant.cell_temperature(),
         'predicted_endurance_s': predicted_endurance(run_length, soc0, soc_end),
         'predicted_endurance_hms': hms(predicted_endurance(run_length, soc0, soc_end)),
         'mean_speed_mps': (float(np.mean(series['speed'])) if len(series['speed']) else 0.0),
@@ -159,44 +160,10 @@ def run(
         'realtime_factor': run_length / wall if wall > 0 else math.inf,
         'steps': steps,
     }
-    if plant.kind == 'hev_vehicle':
-        summary.update(_hev_summary(plant, en))
+    summary.update(plant.run_summary(en))
     result = RunResult(rt.trial.name, fidelity, plant.h, tio, series, summary, error)
     result.last_good_state = {'X': plant.X.copy(), 'XI': plant.XI.copy()}
     return result
-
-
-def _ocv(plant: Plant) -> float:
-    from .battery import cell_ocv
-
-    if plant.kind == 'hev_vehicle':
-        return plant.pack_ocv()
-    return float(plant.rt.vehicle.pack.n_series * cell_ocv(plant.CP, plant.X[K.X_CELL : K.X_CELL + 5]))
-
-
-def _cell_temperature(plant: Plant) -> float:
-    if plant.kind == 'hev_vehicle':
-        return plant.cell_temperature()
-    return float(plant.X[K.X_CELL + 3])
-
-
-def _hev_summary(plant, en: dict) -> dict:
-    """Drive-cycle figures: distance, consumption, trace miss, the seed's per-string charge."""
-    dist = plant.distance_m()
-    m_par = plant.rt.vehicle.pack.m_parallel
-    return {
-        'cycle': plant.rt.mission.cycle,
-        'cycle_repeat': plant.rt.mission.repeat,
-        'schedule_distance_km': plant.cycle.distance_m / 1000.0,
-        'distance_km': dist / 1000.0,
-        'energy_wh_per_km': en['battery_j'] / 3.6 / dist if dist > 0 else math.nan,
-        'trace_miss_kmh_rms': plant.trace_miss_kmh(),
-        'net_charge_c': en['charge_c'],
-        'charge_per_string_c': en['charge_c'] / m_par,
-        'regen_wh': en['regen_j'] / 3600.0,
-        'friction_brake_wh': en['friction_brake_j'] / 3600.0,
-        'shifts': plant.shifts(),
-    }
 
 
 def _json_default(o):

@@ -28,15 +28,15 @@ import numpy as np
 
 from hail_msgs_py import records as r
 
-from . import uuv_kernel as K
-from .plant import Plant, SimulationError
+from .kernel_common import ST_SOC_STOP
+from .plant_base import PlantBase, SimulationError, Snapshot
 
 # loop state arrays
 L_V_FB = 0  # last feedback voltage (V), NaN before the first reply
 L_DIST = 1  # vehicle distance (m)
 L_E_HAIL = 2  # J
 L_E_TWIN = 3  # J
-L_LAST = 4  # 4..4+N_OUT: the last period's output row (telemetry after a restore)
+L_LAST = 4  # 4..4+N_COMMON: the last period's common output columns (telemetry after a restore)
 LI_PENDING = 0  # stamp (ns) of the demand awaiting its reply, -1 if none
 LI_DUPLICATES = 1
 LI_FINISHED = 2  # 0 running, else a FINISH_* code
@@ -65,7 +65,7 @@ def exact_ns(seconds: float, what: str) -> int:
 
 
 class SimLoop:
-    def __init__(self, plant: Plant, hail: bool, duration_s: float | None = None):
+    def __init__(self, plant: PlantBase, hail: bool, duration_s: float | None = None):
         self.plant = plant
         self.hail = hail
         self.h_ns = exact_ns(plant.h, 'plant step')
@@ -73,14 +73,17 @@ class SimLoop:
         rt = plant.rt
         duration = rt.mission.duration if duration_s is None else min(duration_s, rt.mission.duration)
         self.n_periods = int(round(duration / plant.io_period))
-        self.L = np.zeros(L_LAST + K.N_OUT)
+        kern = plant.kernel  # the plant's own layout: columns, state
+        self._col = kern.COL
+        self._columns = kern.OUT_COLUMNS[: kern.N_COMMON]  # what out.data and the L row hold
+        self.L = np.zeros(L_LAST + kern.N_COMMON)
         self.L[L_V_FB] = math.nan
         self.LI = np.zeros(5, dtype=np.int64)
         self.LI[LI_PENDING] = -1
         self.error = ''
         self.bridge_reason = ''
-        self._pp = float(plant.P[K.P_PP])
-        self._drag = float(plant.P[K.P_HRCDA])
+        self._pp = plant.pole_pairs
+        self._drag = plant.drag_factor
 
     # -- state ----------------------------------------------------------------------------------
     @property
@@ -104,7 +107,7 @@ class SimLoop:
         return f'{base}: {detail}' if detail else base
 
     def last_row(self) -> dict[str, float]:
-        return {c: float(self.L[L_LAST + i]) for i, c in enumerate(K.OUT_COLUMNS)}
+        return {c: float(self.L[L_LAST + i]) for i, c in enumerate(self._columns)}
 
     def energies(self) -> dict[str, float]:
         e = self.plant.energies()
@@ -116,8 +119,6 @@ class SimLoop:
         return {'plant_X': s.X, 'plant_XI': s.XI, 'loop_L': self.L.copy(), 'loop_LI': self.LI.copy()}
 
     def restore_arrays(self, arrays: dict[str, np.ndarray]) -> None:
-        from .plant import Snapshot
-
         self.plant.restore(Snapshot(arrays['plant_X'], arrays['plant_XI'], self.plant.fidelity))
         self.L[:] = arrays['loop_L']
         self.LI[:] = arrays['loop_LI']
@@ -141,13 +142,14 @@ class SimLoop:
             self.LI[LI_FINISHED] = FINISH_ERROR
             return None
         data = out.data
+        col = self._col
         T = self.period_ns * 1e-9
-        i_bat = data[:, K.COL['i_bat']]
-        self.L[L_E_HAIL] += float(np.sum(data[:, K.COL['v_bat']] * i_bat)) * T
-        self.L[L_E_TWIN] += float(np.sum(data[:, K.COL['v_pack_model']] * i_bat)) * T
-        self.L[L_DIST] += float(np.sum(data[:, K.COL['speed']])) * T
+        i_bat = data[:, col['i_bat']]
+        self.L[L_E_HAIL] += float(np.sum(data[:, col['v_bat']] * i_bat)) * T
+        self.L[L_E_TWIN] += float(np.sum(data[:, col['v_pack_model']] * i_bat)) * T
+        self.L[L_DIST] += float(np.sum(data[:, col['speed']])) * T
         self.L[L_LAST:] = data[-1]
-        if self.plant.status == K.ST_SOC_STOP:
+        if self.plant.status == ST_SOC_STOP:
             self.LI[LI_END] = FINISH_SOC
         elif self.period >= self.n_periods:
             self.LI[LI_END] = FINISH_DURATION
@@ -176,7 +178,8 @@ class SimLoop:
         row = self.L[L_LAST:]
         stamp = (self.period - 1) * self.period_ns
         self.LI[LI_PENDING] = stamp
-        return r.PackCurrentDemand(stamp, float(row[K.COL['i_bat']]), float(row[K.COL['v_pack_model']]))
+        col = self._col
+        return r.PackCurrentDemand(stamp, float(row[col['i_bat']]), float(row[col['v_pack_model']]))
 
     def start(self) -> r.PackCurrentDemand | None:
         """HAIL: runs period 0 on the twin's voltage and returns its demand. After a restore it
@@ -259,7 +262,7 @@ class SimLoop:
         twin = r.PackState(
             stamp, 'twin', row['v_pack_model'], row['i_bat'], soc, soc * capacity, capacity, temp
         )
-        theta_m = (float(plant.X[K.X_TH]) / self._pp) % (2 * math.pi)
+        theta_m = (plant.rotor_angle / self._pp) % (2 * math.pi)
         v = row['speed']
         drive = r.DriveState(
             stamp, theta_m, row['omega_m'], row['torque'], float(self.L[L_DIST]), v, self._drag * v * abs(v)

@@ -4,7 +4,11 @@ pack. docs/models.md section 2; the cell equations come from :mod:`hail_sim.batt
 All state lives in two arrays: ``X`` (float64, :data:`X_SIZE`) and ``XI`` (int64, :data:`XI_SIZE`:
 the step index ``k``, the three inverter switch states, the propeller-table segment, the period
 counter and the status). Time is ``t = k * h``. One call of :func:`advance_periods` advances a batch
-of I/O periods of ``n_sub`` plant steps each and writes one output row per period.
+of I/O periods of ``n_sub`` plant steps each and writes one output row per period. The index
+constants (``P_*``, ``X_*``, ``XI_*``, output columns ``O_*``) come from the layouts
+:data:`P_LAYOUT`, :data:`X_LAYOUT`, :data:`XI_LAYOUT` and :data:`OUT_LAYOUT`
+(:class:`hail_sim.layout.Layout`); the int state and the output columns are
+:mod:`hail_sim.kernel_common`'s.
 
 Per I/O period (both fidelities): the speed PI loop (vehicle speed error -> torque command, torque
 and current limits), the hotel/payload power, ``n_sub`` plant steps of the drive, then the vehicle
@@ -21,9 +25,15 @@ Per plant step:
   voltages, mean conduction loss of a sinusoidal current, semi-implicit mechanics (any step).
 
 Caching: numba's on-disk cache (``cache=True``) is invalidated by changes to *this* file only. The
-cell functions from :mod:`hail_sim.battery` are compiled into these kernels, so after editing them
-touch this file (or remove ``__pycache__/uuv_kernel*.nb*``) to force a recompile.
+cell functions from :mod:`hail_sim.battery` and the shared helpers and layouts of
+:mod:`hail_sim.kernel_common` are compiled into these kernels, so after editing those files touch
+this file (or remove ``__pycache__/uuv_kernel*.nb*``) to force a recompile.
 """
+
+# The index constants (P_*, X_*, XI_*, O_*) are made from the layouts below (layout.export):
+# ruff cannot see them (F821); numba resolves them as module-level ints, and an unknown one fails
+# at compile.
+# ruff: noqa: F821
 
 from __future__ import annotations
 
@@ -32,130 +42,116 @@ import math
 import numpy as np
 from numba import njit
 
-from .battery import X_QOUT, X_SIZE as CELL_X_SIZE, X_SOC, X_TEMP, cell_advance, cell_ocv, cell_thevenin
+from .battery import X_QOUT, X_SIZE as CELL_X_SIZE, X_SOC, X_TEMP, cell_ocv, cell_thevenin
+from .kernel_common import (
+    MODE_AVERAGED,
+    MODE_SWITCHING,
+    OUT_COMMON,
+    ST_COLLAPSE,
+    ST_NONFINITE,
+    ST_OK,
+    ST_PACK_TRIP,
+    ST_RUNAWAY,
+    ST_SOC_STOP,
+    STATUS_TEXT,
+    XI_COMMON,
+    hysteresis_inverter,
+    pack_model_voltage,
+    pack_period,
+    period_status,
+    rollback,
+)
+from .layout import Layout, export
 
 # ---- parameter array P ------------------------------------------------------------------------
-P_H = 0
-P_TIO = 1
-P_RS = 2
-P_LD = 3
-P_LQ = 4
-P_FLUX = 5
-P_PP = 6  # pole pairs P/2
-P_J = 7
-P_BM = 8
-P_VDC = 9
-P_VMID = 10
-P_VBD = 11  # boost device drop
-P_RIGBT = 12
-P_VIGBT = 13
-P_TMAX = 14
-P_IMAX = 15
-P_BAND = 16
-P_KP = 17
-P_KI = 18
-P_ETA = 19
-P_GEAR = 20
-P_HRCDA = 21  # 0.5 rho Cd A
-P_MASS = 22
-P_MASSDYN = 23
-P_VA = 24
-P_PCTRL = 25
-P_NSER = 26
-P_MPAR = 27
-P_AMB = 28
-P_IPACKMAX = 29
-P_VMINCELL = 30
-P_SOCSTOP = 31
-P_EQ = 32
-P_GQ = 33
-P_ED = 34
-P_GD = 35
-P_KT = 36
-P_KR = 37
-P_STEPINTERP = 38
-P_FW = 39  # field weakening on/off
-P_VLIM = 40  # phase voltage amplitude limit for field weakening
-P_SIZE = 41
+P_LAYOUT = Layout(
+    'P_',
+    'H',
+    'TIO',
+    'RS',
+    'LD',
+    'LQ',
+    'FLUX',
+    'PP',  # pole pairs P/2
+    'J',
+    'BM',
+    'VDC',
+    'VMID',
+    'VBD',  # boost device drop
+    'RIGBT',
+    'VIGBT',
+    'TMAX',
+    'IMAX',
+    'BAND',
+    'KP',
+    'KI',
+    'ETA',
+    'GEAR',
+    'HRCDA',  # 0.5 rho Cd A
+    'MASS',
+    'MASSDYN',
+    'VA',
+    'PCTRL',
+    'NSER',
+    'MPAR',
+    'AMB',
+    'IPACKMAX',
+    'VMINCELL',
+    'SOCSTOP',
+    'EQ',
+    'GQ',
+    'ED',
+    'GD',
+    'KT',
+    'KR',
+    'STEPINTERP',
+    'FW',  # field weakening on/off
+    'VLIM',  # phase voltage amplitude limit for field weakening
+)
 
 # ---- float state X ----------------------------------------------------------------------------
-X_IQ = 0
-X_ID = 1
-X_WM = 2
-X_TH = 3
-X_C = 4
-X_S = 5
-X_V = 6
-X_INT = 7
-X_IQREF = 8
-X_TEREF = 9
-X_IBAT = 10
-X_VBAT = 11
-X_E_BAT = 12
-X_E_BUS = 13
-X_Q_BAT = 14
-X_E_AUX = 15
-X_E_BOOST = 16
-X_E_CU = 17
-X_E_INV = 18
-X_E_SHAFT = 19
-X_E_PROP = 20
-X_E_WATER = 21
-X_E_BATLOSS = 22
-X_PBUS = 23
-X_IDREF = 24
-X_CELL = 25
-X_SIZE = X_CELL + CELL_X_SIZE
-
-# ---- int state XI -----------------------------------------------------------------------------
-XI_K = 0
-XI_SA = 1
-XI_SB = 2
-XI_SC = 3
-XI_SEG = 4
-XI_PERIOD = 5
-XI_STATUS = 6
-XI_SIZE = 7
-
-ST_OK = 0
-ST_SOC_STOP = 1
-ST_NONFINITE = 2
-ST_RUNAWAY = 3
-ST_PACK_TRIP = 4
-ST_COLLAPSE = 5
-STATUS_TEXT = {
-    ST_OK: 'ok',
-    ST_SOC_STOP: 'SOC reached the mission stop value',
-    ST_NONFINITE: 'numerical blow-up: a state became NaN or infinite',
-    ST_RUNAWAY: 'runaway motor current (beyond twice the switch current limit)',
-    ST_PACK_TRIP: 'runaway pack current (beyond pack.max_pack_current)',
-    ST_COLLAPSE: 'the pack cannot deliver the demanded power (terminal voltage collapse)',
-}
-
-# ---- output columns ---------------------------------------------------------------------------
-OUT_COLUMNS = (
-    't',
-    'speed',
-    'speed_cmd',
-    'omega_m',
-    'torque',
-    'iq',
-    'id',
-    'p_bus',
-    'p_bat',
-    'i_bat',
-    'v_bat',
-    'soc',
-    'temp_c',
-    'p_payload',
-    'v_pack_model',
-    'torque_cmd',
+X_LAYOUT = Layout(
+    'X_',
+    'IQ',
+    'ID',
+    'WM',
+    'TH',
+    'C',
+    'S',
+    'V',
+    'INT',
+    'IQREF',
+    'TEREF',
+    'IBAT',
+    'VBAT',
+    'E_BAT',
+    'E_BUS',
+    'Q_BAT',
+    'E_AUX',
+    'E_BOOST',
+    'E_CU',
+    'E_INV',
+    'E_SHAFT',
+    'E_PROP',
+    'E_WATER',
+    'E_BATLOSS',
+    'PBUS',
+    'IDREF',
+    ('CELL', CELL_X_SIZE),  # the cell state (hail_sim.battery)
 )
-N_OUT = len(OUT_COLUMNS)
-COL = {name: i for i, name in enumerate(OUT_COLUMNS)}
 
-MODE_SWITCHING = 0
-MODE_AVERAGED = 1
+# ---- int state XI: the common slots (kernel_common) -------------------------------------------
+XI_LAYOUT = XI_COMMON
+
+# ---- output columns: the common ones (kernel_common) ------------------------------------------
+OUT_LAYOUT = OUT_COMMON
+
+export(globals(), P_LAYOUT, X_LAYOUT, XI_LAYOUT, OUT_LAYOUT)
+OUT_COLUMNS = OUT_LAYOUT.names
+N_OUT = OUT_LAYOUT.size
+N_COMMON = OUT_COMMON.size
+COL = dict(OUT_LAYOUT.index)
+
 SQ3_2 = math.sqrt(3.0) / 2.0
 TWO_PI = 2.0 * math.pi
 
@@ -208,29 +204,6 @@ def payload_power(t, pl_t0, pl_t1, pl_rep, pl_p):
 
 # the speed loop's and the hull's period (the I/O period where that is shorter)
 CONTROL_PERIOD_S = 0.01
-
-
-@njit(cache=True, nogil=True, inline='always')
-def hysteresis_inverter(ia, ib, ic, ra, rb, rc, band, sa, sb, sc, rig, vf, vdc):
-    """One step of the two-level inverter under hysteresis current control (both vehicles):
-    a leg switches when its phase current leaves its reference +/- band, and drops
-    rig * i + vf * sign(i) (IGBT or diode). Returns the switch states, leg voltages and drops."""
-    if ia > ra + band:
-        sa = 0
-    elif ia < ra - band:
-        sa = 1
-    if ib > rb + band:
-        sb = 0
-    elif ib < rb - band:
-        sb = 1
-    if ic > rc + band:
-        sc = 0
-    elif ic < rc - band:
-        sc = 1
-    da = rig * ia + (vf if ia > 0.0 else (-vf if ia < 0.0 else 0.0))
-    db = rig * ib + (vf if ib > 0.0 else (-vf if ib < 0.0 else 0.0))
-    dc = rig * ic + (vf if ic > 0.0 else (-vf if ic < 0.0 else 0.0))
-    return sa, sb, sc, vdc * sa - da, vdc * sb - db, vdc * sc - dc, da, db, dc
 
 
 @njit(cache=True, nogil=True)
@@ -421,13 +394,13 @@ def _solve_pack_current(CP, xc, nser, mpar, p_mid, p_aux, vbd, i0):
 
 
 @njit(cache=True, nogil=True)
-def advance_periods(
-    mode, P, CP, X, XI, tw, tt, sp_t, sp_v, pl_t0, pl_t1, pl_rep, pl_p, n_sub, n_periods, ext_v, out, bx, bxi
-):
-    """Advance ``n_periods`` I/O periods of ``n_sub`` steps. ``ext_v[j]`` is the external pack
-    voltage for period j (NaN: use the internal pack). Writes ``out[j, :]``. Returns the number of
-    periods completed; on a numerical failure the state is restored to the start of the failing
-    period (``bx``/``bxi`` are scratch copies) and ``XI[XI_STATUS]`` says why."""
+def advance_periods(mode, P, CP, X, XI, inputs, n_sub, n_periods, ext_v, out, bx, bxi):
+    """Advance ``n_periods`` I/O periods of ``n_sub`` steps. ``inputs``: the vehicle's input arrays
+    (:data:`INPUTS`, in that order). ``ext_v[j]`` is the external pack voltage for period j (NaN:
+    use the internal pack). Writes ``out[j, :]``. Returns the number of periods completed; on a
+    numerical failure the state is restored to the start of the failing period (``bx``/``bxi`` are
+    scratch copies) and ``XI[XI_STATUS]`` says why."""
+    tw, tt, sp_t, sp_v, pl_t0, pl_t1, pl_rep, pl_p = inputs
     h = P[P_H]
     tio = P[P_TIO]
     nser = P[P_NSER]
@@ -501,75 +474,78 @@ def advance_periods(
             ib, vb = _solve_pack_current(CP, xc, nser, mpar, p_mid, p_aux, vbd, i0)
             vmodel = vb
             if vb < nser * P[P_VMINCELL]:
-                X[:] = bx
-                XI[:] = bxi
-                XI[XI_STATUS] = ST_COLLAPSE
+                rollback(X, XI, bx, bxi, ST_COLLAPSE)
                 return j
         else:
             vb = ve
             vl = vb - vbd if p_mid >= 0.0 else vb + vbd
             ib = p_mid / vl + p_aux / vb
-            e, r = cell_thevenin(CP, xc)
-            vmodel = nser * (e - r * ib / mpar)
+            vmodel = pack_model_voltage(CP, xc, nser, mpar, ib)
         il1 = p_mid / (vb - vbd) if p_mid >= 0.0 else p_mid / (vb + vbd)
-        voc = nser * cell_ocv(CP, xc)
-        cell_advance(CP, xc, ib / mpar, tio, P[P_AMB])
+        e_bat, q_bat, e_batloss = pack_period(CP, xc, nser, mpar, tio, P[P_AMB], ib, vb, vmodel)
         X[X_IBAT] = ib
         X[X_VBAT] = vb
         X[X_PBUS] = pbus
         X[X_E_BUS] += ebus
-        X[X_E_BAT] += vb * ib * tio
-        X[X_Q_BAT] += ib * tio
+        X[X_E_BAT] += e_bat
+        X[X_Q_BAT] += q_bat
         X[X_E_AUX] += p_aux * tio
         X[X_E_BOOST] += vbd * (abs(il1) + abs(il2)) * tio
         X[X_E_WATER] += e_water
-        X[X_E_BATLOSS] += (voc - vmodel) * ib * tio
+        X[X_E_BATLOSS] += e_batloss
         XI[XI_PERIOD] += 1
-        # checks
-        status = ST_OK
-        if not (
-            math.isfinite(X[X_IQ])
-            and math.isfinite(X[X_ID])
-            and math.isfinite(X[X_WM])
-            and math.isfinite(ib)
-            and math.isfinite(v)
-            and math.isfinite(xc[X_SOC])
-        ):
-            status = ST_NONFINITE
-        elif X[X_IQ] * X[X_IQ] + X[X_ID] * X[X_ID] > 4.0 * imax * imax:
-            status = ST_RUNAWAY
-        elif abs(ib) > P[P_IPACKMAX]:
-            status = ST_PACK_TRIP
+        iq = X[X_IQ]
+        idd = X[X_ID]
+        status = period_status(iq, idd, X[X_WM], v, ib, xc[X_SOC], iq * iq + idd * idd, imax, P[P_IPACKMAX])
         if status != ST_OK:
-            X[:] = bx
-            XI[:] = bxi
-            XI[XI_STATUS] = status
+            rollback(X, XI, bx, bxi, status)
             return j
         o = out[j]
-        o[0] = XI[XI_K] * h
-        o[1] = v
-        o[2] = vcmd
-        o[3] = wm
-        o[4] = te
-        o[5] = X[X_IQ]
-        o[6] = X[X_ID]
-        o[7] = pbus
-        o[8] = vb * ib
-        o[9] = ib
-        o[10] = vb
-        o[11] = xc[X_SOC]
-        o[12] = xc[X_TEMP]
-        o[13] = ppay
-        o[14] = vmodel
-        o[15] = teref
+        o[O_T] = XI[XI_K] * h
+        o[O_SPEED] = v
+        o[O_SPEED_CMD] = vcmd
+        o[O_OMEGA_M] = wm
+        o[O_TORQUE] = te
+        o[O_IQ] = iq
+        o[O_ID] = idd
+        o[O_P_BUS] = pbus
+        o[O_P_BAT] = vb * ib
+        o[O_I_BAT] = ib
+        o[O_V_BAT] = vb
+        o[O_SOC] = xc[X_SOC]
+        o[O_TEMP_C] = xc[X_TEMP]
+        o[O_P_PAYLOAD] = ppay
+        o[O_V_PACK_MODEL] = vmodel
+        o[O_TORQUE_CMD] = teref
         if xc[X_SOC] <= P[P_SOCSTOP]:
             XI[XI_STATUS] = ST_SOC_STOP
             return j + 1
     return n_periods
 
 
+# the vehicle's input arrays, in the order of advance_periods' ``inputs``
+INPUTS = ('tw', 'tt', 'sp_t', 'sp_v', 'pl_t0', 'pl_t1', 'pl_rep', 'pl_p')
+
+
 def empty_state() -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(X_SIZE), np.zeros(XI_SIZE, dtype=np.int64)
 
 
-__all__ = ['advance_periods', 'OUT_COLUMNS', 'COL', 'N_OUT', 'STATUS_TEXT', 'X_QOUT']
+__all__ = [
+    'advance_periods',
+    'INPUTS',
+    'OUT_COLUMNS',
+    'COL',
+    'N_OUT',
+    'N_COMMON',
+    'STATUS_TEXT',
+    'X_QOUT',
+    'MODE_SWITCHING',
+    'MODE_AVERAGED',
+    'ST_OK',
+    'ST_SOC_STOP',
+    'ST_NONFINITE',
+    'ST_RUNAWAY',
+    'ST_PACK_TRIP',
+    'ST_COLLAPSE',
+]
