@@ -47,7 +47,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .battery import X_SIZE as CELL_X_SIZE, X_SOC, X_TEMP, cell_thevenin
+from .battery import X_SIZE as CELL_X_SIZE, X_SOC, X_TEMP, cell_advance, cell_ocv, cell_thevenin
 from .kernel_common import (
     MODE_AVERAGED,
     MODE_SWITCHING,
@@ -61,8 +61,6 @@ from .kernel_common import (
     STATUS_TEXT,
     XI_COMMON,
     hysteresis_inverter,
-    pack_model_voltage,
-    pack_period,
     period_status,
     rollback,
 )
@@ -256,7 +254,9 @@ def road_forces(P, v, grade):
 def vehicle_step(te, wm, v, g, eta, rw, hrcda, f_roll0, f_grade, f_brake, h_m, acc):
     """One plant step of the driveline and the vehicle (rigid in gear, explicit, both fidelities) at
     motor torque ``te`` and shaft speed ``wm``: the new vehicle speed (>= 0), and the step's power
-    sums ``acc`` (see :func:`book_vehicle_energies`) advanced."""
+    sums ``acc`` advanced: shaft, |shaft|, wheel, transmission loss, aerodynamic, rolling, grade,
+    friction brake (each fidelity books them, times the step, into the energy integrals: a helper
+    taking X for that costs reference counting per period)."""
     esh, eabs, ewh, etr, eaero, eroll, egr, ebr = acc
     fw = wheel_force(te, g, eta, rw)
     f_aero = hrcda * v * v
@@ -277,21 +277,6 @@ def vehicle_step(te, wm, v, g, eta, rw, hrcda, f_roll0, f_grade, f_brake, h_m, a
 
 # the power sums of vehicle_step, zero
 VEHICLE_ACC0 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-
-
-@njit(cache=True, nogil=True, inline='always')
-def book_vehicle_energies(X, acc, h):
-    """Add the power sums of a period's steps (times the step ``h``) to the energy integrals:
-    shaft, |shaft|, transmission loss, wheel, aerodynamic, rolling, grade, friction brake."""
-    esh, eabs, ewh, etr, eaero, eroll, egr, ebr = acc
-    X[X_E_SHAFT] += esh * h
-    X[X_E_SHAFT_ABS] += eabs * h
-    X[X_E_TRANS] += etr * h
-    X[X_E_WHEEL] += ewh * h
-    X[X_E_AERO] += eaero * h
-    X[X_E_ROLL] += eroll * h
-    X[X_E_GRADE] += egr * h
-    X[X_E_BRAKE] += ebr * h
 
 
 @njit(cache=True, nogil=True)
@@ -488,7 +473,15 @@ def _steps_switching(P, X, XI, vdc, ids_c, iqs_c, wsl, f_brake, grade, n_sub):
     X[X_E_CUS] += 1.5 * rs * ecus * h
     X[X_E_CUR] += 1.5 * rr * ecur * h
     X[X_E_INV] += einv * h
-    book_vehicle_energies(X, acc, h)
+    esh, eabs, ewh, etr, eaero, eroll, egr, ebr = acc
+    X[X_E_SHAFT] += esh * h
+    X[X_E_SHAFT_ABS] += eabs * h
+    X[X_E_TRANS] += etr * h
+    X[X_E_WHEEL] += ewh * h
+    X[X_E_AERO] += eaero * h
+    X[X_E_ROLL] += eroll * h
+    X[X_E_GRADE] += egr * h
+    X[X_E_BRAKE] += ebr * h
     return ebus * h, te_sum / n_sub
 
 
@@ -583,7 +576,15 @@ def _steps_averaged(P, X, XI, ids, iqs, wsl, f_brake, grade, n_sub):
     X[X_E_CUS] += e_cus
     X[X_E_CUR] += e_cur
     X[X_E_INV] += e_inv
-    book_vehicle_energies(X, acc, h)
+    esh, eabs, ewh, etr, eaero, eroll, egr, ebr = acc
+    X[X_E_SHAFT] += esh * h
+    X[X_E_SHAFT_ABS] += eabs * h
+    X[X_E_TRANS] += etr * h
+    X[X_E_WHEEL] += ewh * h
+    X[X_E_AERO] += eaero * h
+    X[X_E_ROLL] += eroll * h
+    X[X_E_GRADE] += egr * h
+    X[X_E_BRAKE] += ebr * h
     return ebus, te_sum / n_sub
 
 
@@ -732,17 +733,20 @@ def advance_periods(mode, P, CP, X, XI, inputs, n_sub, n_periods, ext_v, out, bx
         else:
             vb = ve
             ib = p_tot / vb
-            vmodel = pack_model_voltage(CP, xc, nser, mpar, ib)
-        e_bat, q_bat, e_batloss = pack_period(CP, xc, nser, mpar, tio, P[P_AMB], ib, vb, vmodel)
+            e, r = cell_thevenin(CP, xc)
+            vmodel = nser * (e - r * ib / mpar)
+        # the pack over the period (the cell functions straight in, as in the UUV kernel)
+        voc = nser * cell_ocv(CP, xc)
+        cell_advance(CP, xc, ib / mpar, tio, P[P_AMB])
         X[X_IBAT] = ib
         X[X_VBAT] = vb
         X[X_E_BUS] += ebus
-        X[X_E_BAT] += e_bat
+        X[X_E_BAT] += vb * ib * tio
         if ib < 0.0:
-            X[X_E_REGEN] -= e_bat
-        X[X_Q_BAT] += q_bat
+            X[X_E_REGEN] -= vb * ib * tio
+        X[X_Q_BAT] += ib * tio
         X[X_E_ACC] += P[P_PACC] * tio
-        X[X_E_BATLOSS] += e_batloss
+        X[X_E_BATLOSS] += (voc - vmodel) * ib * tio
         XI[XI_PERIOD] += 1
         ids_a, iqs_a = stator_current_field_frame(P, X, mode)
         i2 = ids_a * ids_a + iqs_a * iqs_a

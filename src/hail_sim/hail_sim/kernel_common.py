@@ -1,7 +1,10 @@
 """What the UUV and HEV kernels share: status codes, fidelity modes, the head of the int state
 ``XI`` and the common output columns (both as :class:`~hail_sim.layout.Layout`), and the
 ``inline='always'`` helpers both kernels compile into their period loop: the hysteresis inverter
-step, the end-of-period checks, the rollback to the period's start and the pack's period update.
+step, the end-of-period checks and the rollback to the period's start. (The pack's period update
+stays in each kernel as three calls of the :mod:`hail_sim.battery` cell functions: an inlined
+helper taking the cell arrays adds reference counting to the period loop, 5 % of the averaged UUV
+kernel.)
 
 Caching: numba's cache of a kernel watches the kernel's own file only; the helpers here (and the
 cell functions of :mod:`hail_sim.battery`) are compiled into the kernels, so after editing this file
@@ -18,7 +21,6 @@ import math
 
 from numba import njit
 
-from .battery import cell_advance, cell_ocv, cell_thevenin
 from .layout import Layout, export
 
 ST_OK = 0
@@ -95,23 +97,6 @@ def hysteresis_inverter(ia, ib, ic, ra, rb, rc, band, sa, sb, sc, rig, vf, vdc):
     db = rig * ib + (vf if ib > 0.0 else (-vf if ib < 0.0 else 0.0))
     dc = rig * ic + (vf if ic > 0.0 else (-vf if ic < 0.0 else 0.0))
     return sa, sb, sc, vdc * sa - da, vdc * sb - db, vdc * sc - dc, da, db, dc
-
-
-@njit(cache=True, nogil=True, inline='always')
-def pack_model_voltage(CP, xc, nser, mpar, ib):
-    """Terminal voltage of the internal pack (the twin) at pack current ``ib``."""
-    e, r = cell_thevenin(CP, xc)
-    return nser * (e - r * ib / mpar)
-
-
-@njit(cache=True, nogil=True, inline='always')
-def pack_period(CP, xc, nser, mpar, tio, amb, ib, vb, vmodel):
-    """The pack over one I/O period at constant current ``ib`` (terminal voltage ``vb``, the twin's
-    ``vmodel``): the cells' exact ZOH update. Returns the period's terminal energy, charge and the
-    pack's internal loss (open-circuit voltage at the period start minus the twin's voltage)."""
-    voc = nser * cell_ocv(CP, xc)
-    cell_advance(CP, xc, ib / mpar, tio, amb)
-    return vb * ib * tio, ib * tio, (voc - vmodel) * ib * tio
 
 
 @njit(cache=True, nogil=True, inline='always')

@@ -42,7 +42,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .battery import X_QOUT, X_SIZE as CELL_X_SIZE, X_SOC, X_TEMP, cell_ocv, cell_thevenin
+from .battery import X_QOUT, X_SIZE as CELL_X_SIZE, X_SOC, X_TEMP, cell_advance, cell_ocv, cell_thevenin
 from .kernel_common import (
     MODE_AVERAGED,
     MODE_SWITCHING,
@@ -56,8 +56,6 @@ from .kernel_common import (
     STATUS_TEXT,
     XI_COMMON,
     hysteresis_inverter,
-    pack_model_voltage,
-    pack_period,
     period_status,
     rollback,
 )
@@ -480,19 +478,23 @@ def advance_periods(mode, P, CP, X, XI, inputs, n_sub, n_periods, ext_v, out, bx
             vb = ve
             vl = vb - vbd if p_mid >= 0.0 else vb + vbd
             ib = p_mid / vl + p_aux / vb
-            vmodel = pack_model_voltage(CP, xc, nser, mpar, ib)
+            e, r = cell_thevenin(CP, xc)
+            vmodel = nser * (e - r * ib / mpar)
         il1 = p_mid / (vb - vbd) if p_mid >= 0.0 else p_mid / (vb + vbd)
-        e_bat, q_bat, e_batloss = pack_period(CP, xc, nser, mpar, tio, P[P_AMB], ib, vb, vmodel)
+        # the pack over the period (the cell functions straight in: a helper taking the arrays costs
+        # reference counting in the period loop, 5 % of the averaged kernel)
+        voc = nser * cell_ocv(CP, xc)
+        cell_advance(CP, xc, ib / mpar, tio, P[P_AMB])
         X[X_IBAT] = ib
         X[X_VBAT] = vb
         X[X_PBUS] = pbus
         X[X_E_BUS] += ebus
-        X[X_E_BAT] += e_bat
-        X[X_Q_BAT] += q_bat
+        X[X_E_BAT] += vb * ib * tio
+        X[X_Q_BAT] += ib * tio
         X[X_E_AUX] += p_aux * tio
         X[X_E_BOOST] += vbd * (abs(il1) + abs(il2)) * tio
         X[X_E_WATER] += e_water
-        X[X_E_BATLOSS] += e_batloss
+        X[X_E_BATLOSS] += (voc - vmodel) * ib * tio
         XI[XI_PERIOD] += 1
         iq = X[X_IQ]
         idd = X[X_ID]
