@@ -4,7 +4,7 @@
     .venv/bin/python bench/bench_uuv_plant.py --full     # also a full 12 h switching mission (minutes)
     .venv/bin/python bench/bench_uuv_plant.py --json out.json
 
-Each measurement runs the plant through the same path the CLI uses (``Plant.advance_io_period`` in
+Each measurement runs the plant through the same path the CLI uses (``make_plant(...).advance_io_period`` in
 chunks, decimated series kept), on one thread, after a warm-up call (numba compile excluded).
 Memory: peak Python-heap growth (tracemalloc) and process max RSS after each run; nothing per step
 or per period is kept, so both stay flat as the mission length grows.
