@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from hail_msgs_py import records as r
-from hail_sim.config import load_trial
+from hail_msgs_py.manifest import manifest_from_json
+from hail_sim.config import load_trial, trial_from_resolved
+from hail_supervisor.resolve import resolve_run
 from hail_sim.vehicles import make_plant
 from hail_sim.sim_loop import SimLoop
 
@@ -33,9 +35,13 @@ HAIL = {
 }
 
 
-def pure_figures(name):
+def pure_figures(name, via_manifest=False):
     trial, fid, secs, ext = PURE[name]
-    p = make_plant(load_trial(trial), fid)
+    rt = load_trial(trial)
+    if via_manifest:  # as the sim node and the report build it: from a run manifest's resolved dump
+        m = manifest_from_json(resolve_run(trial, fidelity=fid).model_dump_json())
+        rt = trial_from_resolved(m.resolved.model_dump())
+    p = make_plant(rt, fid)
     out = p.advance_io_period(int(round(secs / p.io_period)), external_pack_voltage=ext)
     K = p.kernel
     return {
@@ -201,6 +207,13 @@ REF = {'hev_averaged': {'k': 120000,
 @pytest.mark.parametrize('name', sorted(PURE))
 def test_pure_run_is_bit_identical(name):
     assert pure_figures(name) == REF[name]
+
+
+@pytest.mark.parametrize('name', ['uuv_switching', 'uuv_averaged', 'hev_switching', 'hev_averaged'])
+def test_a_plant_from_the_run_manifest_is_bit_identical(name):
+    """The sim node and the report build the plant from the manifest (JSON, SI numbers), not the
+    trial's YAML: the same figures, exactly."""
+    assert pure_figures(name, via_manifest=True) == REF[name]
 
 
 @pytest.mark.parametrize('name', sorted(HAIL))

@@ -67,8 +67,8 @@ def test_registry_and_factory():
         plant_class('submarine')
     with pytest.raises(ValueError, match='not a uuv_vehicle'):
         HevPlant(uuv, 'averaged')
-    # transitional: Plant(rt) for any trial (sim_node.py, hail_supervisor/report.py)
-    assert type(Plant(hev, 'averaged')) is HevPlant and type(Plant(uuv, 'averaged')) is Plant
+    with pytest.raises(ValueError):  # one way to make a plant: no class picks another's kind
+        Plant(hev, 'averaged')
 
 
 @pytest.mark.parametrize('first, absent', [('hail_sim.plant', 'hail_sim.hev_plant'),

@@ -93,16 +93,6 @@ class Plant(PlantBase):
     kernel = K
     parameters = staticmethod(build_parameters)
 
-    def __new__(cls, rt: ResolvedTrial, *args, **kwargs):
-        # Transitional, for the callers outside this package's reach (sim_node.py,
-        # hail_supervisor/report.py) that still construct Plant(rt) for any trial: the plant of
-        # the trial's vehicle kind from the registry. Remove once they call vehicles.make_plant.
-        if cls is Plant and rt.vehicle.kind != cls.kind:
-            from .vehicles import make_plant
-
-            return make_plant(rt, *args, **kwargs)
-        return super().__new__(cls)
-
     def _setup(self, rt: ResolvedTrial) -> None:
         """The vehicle's inputs (propeller map, speed profile, payload schedule) and the rest of
         its initial state."""

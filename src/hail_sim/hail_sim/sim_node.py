@@ -99,7 +99,7 @@ class SimNode:
         from hail_msgs_py.snapshot import SnapshotStore, config_hash
 
         from .config import trial_from_resolved
-        from .plant import Plant
+        from .vehicles import make_plant
         from .sim_drivers import driver_class
 
         self.rclpy = rclpy
@@ -118,7 +118,7 @@ class SimNode:
         self.hail = self.mode == 'hail'
         driver = driver_class(self.mode, self.timing)
         self.rt = trial_from_resolved(m.resolved.model_dump(), source=str(p['manifest']))
-        plant = Plant(self.rt, t.fidelity)
+        plant = make_plant(self.rt, t.fidelity)
         self.loop = SimLoop(plant, hail=self.hail, duration_s=t.duration_s)
         self._check_timing()
         self.hash = config_hash(self.rt.trial, self.rt.vehicle, self.rt.mission, plant.fidelity)

@@ -122,10 +122,10 @@ def run_manifest(run_dir: Path) -> RunManifest:
 def pure_simulation(manifest: RunManifest, duration_s: float) -> dict:
     """The Sim column: the same trial on the plant's own pack, per I/O period."""
     from hail_sim.config import trial_from_resolved
-    from hail_sim.plant import Plant
+    from hail_sim.vehicles import make_plant
     from hail_sim.sim_loop import SimLoop
     rt = trial_from_resolved(manifest.resolved.model_dump(), manifest.trial.source)
-    loop = SimLoop(Plant(rt, manifest.timing.fidelity), hail=False, duration_s=duration_s)
+    loop = SimLoop(make_plant(rt, manifest.timing.fidelity), hail=False, duration_s=duration_s)
     col = loop.plant.kernel.COL
     t, v, i = [], [], []
     while True:
