@@ -154,6 +154,9 @@ def test_killed_sim_is_restarted_from_its_snapshot_and_the_trial_completes(node_
     out = tmp_path / 'run'
     proc = node_process([sys.executable, '-m', 'hail_supervisor.cli', 'trial', str(path), '--out', str(out),
                          '--fidelity', 'averaged', '--no-progress', '--bench', 'none', '--timing', 'realtime',
+                         # what is tested is the restart: a late tick (a snapshot write on a loaded
+                         # machine, about 1 start in 7 here) must not end this run (issue 15)
+                         '--overrun-policy', 'continue',
                          '--duration', '12', '--snapshot-period', '1'], name='hail-trial')
     wait_until(lambda: len(list((out / 'snapshots').glob('snapshot_*.npz'))) >= 4, 60, 'four snapshots')
     sim_pid = wait_until(lambda: started_pids(out, 'sim'), 5, 'pid')[0]
