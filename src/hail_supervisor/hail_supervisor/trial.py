@@ -30,6 +30,7 @@ import json
 import os
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -117,6 +118,7 @@ class TrialRunner:
         self.pids: list[dict] = []
         self.state = RunState()
         self.restarts = 0
+        self.ros_closed = True
         self.outcome = 'unknown'
         self.reason = ''
         self.duration = m.timing.duration_s
@@ -386,8 +388,6 @@ class TrialRunner:
                     except Exception:  # noqa: BLE001 - stopped by PID below
                         pass
             self.stop_all()
-            node.destroy_node()
-            self.ctx.try_shutdown()
         ends = [e for e in self.state.events if e.name == 'shutdown.bag']
         if ends and not self.reason:
             self.reason = dict(ends[-1].values).get('reason', ends[-1].message)
@@ -407,9 +407,25 @@ class TrialRunner:
             out = build_report(self.dir)
             print(f'report: {out / "report.md"}')
         print(f'{self.manifest.trial.name}: {self.outcome} ({self.reason}); run directory {self.dir}')
+        self._close_ros(node)
         if interrupted:
             return 130
         return 0 if self.outcome == 'complete' else 3
+
+    def _close_ros(self, node, timeout_s: float = 5.0) -> None:
+        """The monitoring participant destroyed in a helper thread, bounded. Once its peers are
+        gone, Fast DDS can block in a writer's destruction (seen once in the two-namespace test:
+        the runner hung in Publisher.destroy with every child gone); the run's files are written
+        before this, and main_trial exits regardless."""
+        def close():
+            node.destroy_node()
+            self.ctx.try_shutdown()
+        t = threading.Thread(target=close, name='ros-teardown', daemon=True)
+        t.start()
+        t.join(timeout_s)
+        self.ros_closed = not t.is_alive()
+        if not self.ros_closed:
+            print(f'(the ROS teardown did not finish within {timeout_s:g} s: exiting without it)', flush=True)
 
     def _result(self, name: str) -> dict:
         """What node ``name`` wrote as it ended (results/<name>.json), {} if it wrote nothing."""
@@ -445,4 +461,9 @@ def main_trial(args) -> int:
         return 2
     # Ctrl-C and SIGTERM both take the safe-stop path
     signal.signal(signal.SIGTERM, lambda *_: signal.raise_signal(signal.SIGINT))
-    return runner.run()
+    rc = runner.run()
+    if not runner.ros_closed:  # a hung DDS teardown must not keep a finished trial's runner alive
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
