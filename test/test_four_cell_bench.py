@@ -67,13 +67,14 @@ def test_four_cell_bench_trial_is_as_right_as_the_five_cell_one(node_process, tm
         assert start, run['events']
         energy[cells] = json.loads((out / 'report' / 'report.json').read_text())['energy']
     e4, e5 = energy[4], energy[5]
-    # measured here: HAIL vs Sim 0.0001 % on both; logger vs Sim 0.9445 % (5 cells), 0.9449 % (4),
-    # the 2 s logger's sampling of a 20 s acceleration. A 5-cell divisor on 4 cells would read 25 %
-    # high in the logger energy and 20 % low in the cell voltages
+    # measured here on a quiet machine: HAIL vs Sim 0.0001 % on both; logger vs Sim 0.9445 % (5
+    # cells), 0.9449 % (4), the 2 s logger's sampling of a 20 s acceleration. Under load the
+    # logger's samples move (its time base, issue 15): 0.7 % apart once in CI. A 5-cell divisor on
+    # 4 cells would read 25 % high in the logger energy and 20 % low in the cell voltages
     assert e4['err_HAIL_vs_Sim_pct'] < 0.1 and e5['err_HAIL_vs_Sim_pct'] < 0.1
     assert e4['E_Sim_Wh'] == e5['E_Sim_Wh']
-    assert e4['E_logger_Wh'] == pytest.approx(e5['E_logger_Wh'], rel=0.005)
-    assert abs(e4['err_logger_vs_Sim_pct'] - e5['err_logger_vs_Sim_pct']) < 0.5, (e4, e5)
+    assert e4['E_logger_Wh'] == pytest.approx(e5['E_logger_Wh'], rel=0.02)
+    assert abs(e4['err_logger_vs_Sim_pct'] - e5['err_logger_vs_Sim_pct']) < 2.0, (e4, e5)
 
 
 def test_four_cell_supervisor_trips_on_a_cell_over_its_limit(node_process, tmp_path):
