@@ -155,10 +155,26 @@ TOPICS: dict[str, TopicSpec] = {t.key: t for t in (
         (('clock', 'sim time of the newest recorded pack state'),)),
     TopicSpec(
         'clock', '/clock', 'rosgraph_msgs/msg/Clock',
-        r.ClockTick, QOS_CLOCK, 'io', SIM_NODE,
-        'Sim time in lockstep mode (use_sim_time for the other nodes).',
+        r.ClockTick, QOS_CLOCK, 'telemetry', SIM_NODE,
+        'Sim time, with each telemetry update in asap and lockstep timing (sim time is not wall time '
+        'there), for ROS tools and foreign nodes run with use_sim_time. None in realtime, where sim time '
+        'runs with the wall clock (a bag records the wall time of sim time 0). HAIL nodes do not use '
+        'use_sim_time: every message carries its exact sim-time stamp.',
         (('clock', 'sim time'),)),
 )}
+
+# The clock each topic's header.stamp is on (docs/run.md, "Time"). A bag's log time (MCAP log_time,
+# rosbag2's receive time) is always the recorder's wall clock at receipt.
+TIME_BASES = {
+    'sim': 'integer ns of sim time since the trial started (k x plant step, never accumulated)',
+    'wall': 'the publisher\'s system clock, ns since the Unix epoch (UTC)',
+    'logger': 'the logger\'s own clock since it started (on the emulated bench its time, which follows '
+              'the sim in lockstep)',
+}
+STAMP_BASE = {'pack_current_demand': 'sim', 'pack_feedback': 'sim', 'sim_pack_state': 'sim',
+              'twin_pack_state': 'sim', 'test_pack_state': 'sim', 'logger_pack_state': 'logger',
+              'test_pack_temperature': 'sim', 'drive_state': 'sim', 'events': 'wall',
+              'diagnostics': 'wall', 'recorder_progress': 'sim', 'clock': 'sim'}
 
 
 @dataclass(frozen=True)
@@ -222,6 +238,12 @@ def markdown() -> str:
     lines += ['', 'Fields and units:', '']
     for t in TOPICS.values():
         lines.append(f'- `{t.name}`: ' + '; '.join(f'`{f}` {m}' for f, m in t.fields))
+    lines += ['', "Time bases of `header.stamp` (a bag's log time is the recorder's wall clock at receipt):",
+              '']
+    for base, meaning in TIME_BASES.items():
+        names = [f'`{TOPICS[k].name}`' for k, b in STAMP_BASE.items() if b == base]
+        lines.append(f'- {base}, {meaning}: ' + ', '.join(names))
+    lines.append("- exception: hail_sim's own `/diagnostics` status carries sim time")
     return '\n'.join(lines) + '\n'
 
 
