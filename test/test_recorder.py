@@ -1,7 +1,10 @@
 """The trial recorder: segmented rosbag2 MCAP bags that survive the recorder being killed."""
 
 import glob
+import json
 import signal
+import time
+from pathlib import Path
 
 import pytest
 import yaml
@@ -48,6 +51,90 @@ def test_segments_close_into_a_valid_multi_file_bag(tmp_path):
             reader = make_reader(fh, decoder_factories=[DecoderFactory()])
             oracle += [msg.current for _, _, _, msg in reader.iter_decoded_messages()]
     assert sorted(oracle) == sorted(-0.5 * i for i in range(25))
+
+
+def _mcap_files(bag):
+    return sorted(glob.glob(str(bag / '*.mcap')))
+
+
+def test_bag_carries_qos_zstd_distro_and_custom_data_as_rosbag2_jazzy_writes_them(tmp_path):
+    """What a rosbag2 or Foxglove user relies on, checked with rosbags and the independent mcap reader."""
+    events = contract.TOPICS['events']
+    now = [0.0]
+    bag = tmp_path / 'bag'
+    w = SegmentedBagWriter(bag, segment_s=1.0, custom_data={'hail.manifest': '{"run_id": "r1"}'},
+                           clock=lambda: now[0])
+    w.add_topic(DEMAND.name, DEMAND.msg_type, DEMAND.qos)
+    w.add_topic(events.name, events.msg_type, events.qos)
+    for i in range(15):
+        now[0] = 0.1 * i
+        w.write(DEMAND.name, 10_000 + i, _demand_cdr(i))
+    w.set_custom_data('hail.time.sim_zero_wall_ns', '123')
+    w.write(events.name, 20_000, serialize_message(convert.to_msg(events, r.DiagnosticsReport(
+        5, (r.StatusEntry(r.Level.OK, 'supervisor.start', 'go'),)))))
+    w.close()
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['ros_distro'] == 'jazzy' and meta['version'] == 9
+    assert meta['compression_format'] == '' and meta['compression_mode'] == ''  # chunk compression
+    assert meta['custom_data'] == {'hail.manifest': '{"run_id": "r1"}', 'hail.time.sim_zero_wall_ns': '123'}
+    qos = {t['topic_metadata']['name']: t['topic_metadata']['offered_qos_profiles']
+           for t in meta['topics_with_message_count']}
+    infinite = {'sec': 9223372036, 'nsec': 854775807}
+    assert qos[events.name] == [{
+        'history': 'keep_last', 'depth': 200, 'reliability': 'reliable', 'durability': 'transient_local',
+        'deadline': infinite, 'lifespan': infinite, 'liveliness': 'automatic',
+        'liveliness_lease_duration': infinite, 'avoid_ros_namespace_conventions': False}]
+    assert qos[DEMAND.name][0]['durability'] == 'volatile' and qos[DEMAND.name][0]['depth'] == 10000
+    from rosbags.interfaces import QosDurability
+    from rosbags.rosbag2 import Reader
+    with Reader(bag) as reader:
+        assert reader.ros_distro == 'jazzy'
+        durability = {c.topic: c.ext.offered_qos_profiles[0].durability for c in reader.connections}
+    assert durability == {DEMAND.name: QosDurability.VOLATILE, events.name: QosDurability.TRANSIENT_LOCAL}
+    files = _mcap_files(bag)
+    assert len(files) == 2
+    from mcap.reader import NonSeekingReader
+    for n, f in enumerate(files):
+        with open(f, 'rb') as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            assert summary.chunk_indexes and {c.compression for c in summary.chunk_indexes} == {'zstd'}
+            for ch in summary.channels.values():
+                offered = yaml.safe_load(ch.metadata['offered_qos_profiles'])
+                assert offered == qos[ch.topic], ch.topic
+                assert ch.metadata['topic_type_hash'].startswith('RIHS01_')
+            records = {m.name: m.metadata for m in reader.iter_metadata()}
+            assert summary.statistics.metadata_count == len(records) == 2
+        assert records['hail']['hail.manifest'] == '{"run_id": "r1"}'
+        assert ('hail.time.sim_zero_wall_ns' in records['hail']) == (n == 1)  # set while segment 2 was open
+        rosbag2 = yaml.safe_load(records['rosbag2']['serialized_metadata'])
+        assert rosbag2['ros_distro'] == 'jazzy' and rosbag2['custom_data'] == records['hail']
+        # the whole file, record by record, CRCs checked, agrees with the summary
+        with open(f, 'rb') as fh:
+            linear = NonSeekingReader(fh, validate_crcs=True)
+            assert len(list(linear.iter_messages())) == summary.statistics.message_count
+    # a bag whose metadata.yaml lost its custom data (a conversion rewrote it) still has its manifest
+    meta['custom_data'] = None
+    (bag / 'metadata.yaml').write_text(yaml.safe_dump({'rosbag2_bagfile_information': meta}))
+    assert bag_custom_data(bag)['hail.manifest'] == '{"run_id": "r1"}'
+    assert len(list(read_bag(bag))) == 16
+
+
+def test_zstd_chunks_shrink_the_bag(tmp_path):
+    sizes = {}
+    for compress in (False, True):
+        with SegmentedBagWriter(tmp_path / f'bag_{compress}', compress=compress) as w:
+            w.add_topic(DEMAND.name, DEMAND.msg_type, DEMAND.qos)
+            for i in range(3000):
+                w.write(DEMAND.name, i, _demand_cdr(i))
+        sizes[compress] = sum(Path(f).stat().st_size for f in _mcap_files(tmp_path / f'bag_{compress}'))
+        assert len(list(read_bag(tmp_path / f'bag_{compress}'))) == 3000
+    assert sizes[True] < sizes[False] / 2, sizes
+
+
+def test_every_topic_has_one_documented_time_base():
+    assert set(contract.STAMP_BASE) == set(contract.TOPICS)
+    assert set(contract.STAMP_BASE.values()) <= set(contract.TIME_BASES)
 
 
 def test_bag_writer_refuses_to_overwrite_and_empty_bag_is_valid(tmp_path):
@@ -103,6 +190,12 @@ def test_recorder_node_records_every_message_and_metadata(rclpy_node, node_proce
     custom = bag_custom_data(tmp_path / 'bag')
     assert custom['note'] == 'test' and yaml.safe_load(custom['trial'])['speed_kt'] == 3
     assert custom['hail.software_version'] == '0.1.0'
+    # log times are wall time; the first demand (stamp 0) mapped sim time 0 onto the wall clock
+    stamps = json.loads(custom['hail.time.stamps'])
+    assert stamps[DEMAND.name] == 'sim' and stamps['/hail/supervisor/events'] == 'wall'
+    zero = int(custom['hail.time.sim_zero_wall_ns'])
+    first_log_time = next(t for topic, _, t, _ in msgs if topic == DEMAND.name)
+    assert zero == first_log_time and abs(zero - time.time_ns()) < 300e9
     assert 'bag closed' in rec.output()
 
 

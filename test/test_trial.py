@@ -86,6 +86,30 @@ def test_lockstep_trial_writes_bag_and_report(node_process, tmp_path):
     topics = {t for t, _, _, _ in read_bag(out / 'bag')}
     assert {'/hail/sim/pack_current_demand', '/hail/bridge/pack_feedback', '/hail/bridge/logger',
             '/hail/supervisor/events', '/clock'} <= topics
+    # as a rosbag2 / Foxglove user reads it (the mcap packages, not rosbags): zstd chunks, every
+    # channel with its offered QoS, the manifest and the sim-time origin in each file
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    meta = yaml.safe_load((out / 'bag' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['ros_distro'] == 'jazzy'
+    decoded = 0
+    for rel in meta['relative_file_paths']:
+        with open(out / 'bag' / rel, 'rb') as fh:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            summary = reader.get_summary()
+            assert {c.compression for c in summary.chunk_indexes} == {'zstd'}
+            offered = {ch.topic: yaml.safe_load(ch.metadata['offered_qos_profiles'])
+                       for ch in summary.channels.values()}
+            assert all(offered.values()), offered
+            assert offered['/hail/supervisor/events'][0]['durability'] == 'transient_local'
+            assert offered['/hail/sim/pack_current_demand'][0]['durability'] == 'volatile'
+            hail = {m.name: m.metadata for m in reader.iter_metadata()}['hail']
+            assert manifest_from_json(hail['hail.manifest']) == carried
+            decoded += sum(1 for _ in reader.iter_decoded_messages())
+    assert decoded == meta['message_count']
+    # the wall time of sim time 0 (known from the sim's first demand on: in the last file surely)
+    assert hail['hail.time.sim_zero_wall_ns'] == meta['custom_data']['hail.time.sim_zero_wall_ns']
+    assert int(hail['hail.time.sim_zero_wall_ns']) > 1.7e18  # a wall time, ns since the epoch
     for node in ('sim', 'bridge', 'supervisor', 'recorder'):
         assert (out / 'params' / f'{node}.yaml').exists()
     # the bridge counts its watchdog in the sim's I/O periods (the manifest's): the averaged

@@ -4,18 +4,24 @@
     python -m hail_supervisor.recorder_node --ros-args -p bag_path:=out/bag -p segment_s:=5.0
 
 Subscribes with the contract's QoS (raw CDR; only the pack state's stamp is decoded) to every
-contract topic (or the keys in `topics`), stamps each message with the node clock (sim time under
-use_sim_time), and writes segments that close every `segment_s` seconds (see bag.py): a kill
-loses at most the open segment. Counts per topic go to /diagnostics once a second, and the
-newest recorded pack-state stamp to /hail/recorder/progress every 20 ms (a lockstep sim waits for
-it rather than outrun a starved recorder). The run manifest goes into the bag's metadata
-(`hail.manifest`), so a bag carries its own description. It is ready once its first diagnostics
-status (`hail_recorder: bag`, state recording) is out. The /hail/recorder/close service (the last step of
-the supervisor's shutdown sequence) closes the bag and ends the process, as SIGINT/SIGTERM do.
+contract topic (or the keys in `topics`), stamps each message with the wall clock at receipt (the
+bag's log time; use_sim_time does not change it), and writes zstd-compressed segments that close
+every `segment_s` seconds (see bag.py), each topic with the QoS its publishers offer (the
+contract's): a kill loses at most the open segment. Counts per topic go to /diagnostics once a
+second, and the newest recorded pack-state stamp to /hail/recorder/progress every 20 ms (a lockstep
+sim waits for it rather than outrun a starved recorder). The bag's custom data (metadata.yaml and
+an MCAP metadata record `hail` in every file) carries the run manifest (`hail.manifest`), so a bag
+has its own description; the time base of each topic's stamps (`hail.time.stamps`: sim, wall or
+logger, as the contract says); and, from the first demand or pack state received, the wall time of
+sim time 0 (`hail.time.sim_zero_wall_ns` = receipt time - stamp, late by the transport latency).
+It is ready once its first diagnostics status (`hail_recorder: bag`, state recording) is out. The
+/hail/recorder/close service (the last step of the supervisor's shutdown sequence) closes the bag
+and ends the process, as SIGINT/SIGTERM do.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from importlib.metadata import PackageNotFoundError, version
@@ -79,7 +85,10 @@ def main(argv=None) -> int:
         if unknown:
             raise ValueError(f'unknown topic keys in parameter topics: {unknown}')
         custom = {'hail.software_version': software_version(),
-                  'hail.recorded_topics': ','.join(contract.TOPICS[k].name for k in keys)}
+                  'hail.recorded_topics': ','.join(contract.TOPICS[k].name for k in keys),
+                  'hail.time.log_time': 'wall',
+                  'hail.time.stamps': json.dumps({contract.TOPICS[k].name: contract.STAMP_BASE[k]
+                                                  for k in keys})}
         if p['manifest']:  # validated: a bag never carries a manifest that does not load
             custom['hail.manifest'] = load_manifest(p['manifest']).model_dump_json()
         custom.update(load_custom_data(p['custom_data_file']))
@@ -90,8 +99,8 @@ def main(argv=None) -> int:
         rclpy.try_shutdown()
         return 2
 
-    clock = node.get_clock()
     received = {k: 0 for k in keys}
+    sim_zero = []  # the wall time of sim time 0, from the first demand or pack state
     closed_reported = [0]
     # the newest pack-state stamp written, for the lockstep sim's pacing (/hail/recorder/progress)
     newest_state_ns, published_ns = [-1], [-1]
@@ -99,12 +108,17 @@ def main(argv=None) -> int:
     def make_cb(key):
         spec = contract.TOPICS[key]
         is_state = key == 'sim_pack_state'
+        maps_time = key in ('sim_pack_state', 'pack_current_demand')
 
         def cb(raw: bytes):
-            writer.write(spec.name, clock.now().nanoseconds, raw)
+            now = time.time_ns()
+            writer.write(spec.name, now, raw)
             received[key] += 1
             if is_state:
                 newest_state_ns[0] = max(newest_state_ns[0], decode_battery_loop(raw)[0])
+            if maps_time and not sim_zero:
+                sim_zero.append(now - decode_battery_loop(raw)[0])
+                writer.set_custom_data('hail.time.sim_zero_wall_ns', str(sim_zero[0]))
             if writer.segments_closed != closed_reported[0]:
                 closed_reported[0] = writer.segments_closed
                 log.info(f'segment {closed_reported[0]} closed: {sum(received.values())} messages so far')
@@ -113,7 +127,7 @@ def main(argv=None) -> int:
     subs = []
     for k in keys:
         spec = contract.TOPICS[k]
-        writer.add_topic(spec.name, spec.msg_type)
+        writer.add_topic(spec.name, spec.msg_type, spec.qos)
         # a deep reader queue: a burst while a segment closes must wait, not be dropped
         qos = qos_profile(contract.QosSpec(spec.qos.reliable, spec.qos.transient_local,
                                            max(spec.qos.depth, 2000)))
@@ -134,7 +148,7 @@ def main(argv=None) -> int:
                               'rosbags-mcap',
                               tuple((contract.TOPICS[k].name, str(n)) for k, n in received.items())
                               + (('segments_closed', str(writer.segments_closed)),))
-        diag.publish(r.DiagnosticsReport(clock.now().nanoseconds, (entry,)))
+        diag.publish(r.DiagnosticsReport(time.time_ns(), (entry,)))
 
     node.create_timer(1.0 / contract.DIAGNOSTICS_RATE_HZ, publish_diagnostics)
     publish_diagnostics()  # at once: it tells the trial runner the bag is open (transient local)
