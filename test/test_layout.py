@@ -1,12 +1,20 @@
 """`ros2 run` layout: each package installs lib/<pkg>/<exe> with the ament index entries.
 
-Checked twice, both as ros2run resolves executables (ament_index_python.get_package_prefix, then
-the executable files in <prefix>/lib/<pkg>), each run with --help:
+Checked as ros2run resolves executables (ament_index_python.get_package_prefix, then the
+executable files in <prefix>/lib/<pkg>), each run with --help:
 - a non-editable `pip install` into a fresh virtual environment (AMENT_PREFIX_PATH=$VIRTUAL_ENV);
-- `colcon build` (isolated install), with the environment from install/setup.bash.
+- `colcon build` (isolated install), plain and --symlink-install, in a copy of the repository used
+  as the workspace (its colcon.meta read) and with src/ alone copied into an empty workspace, with
+  the environment from install/setup.bash; the source tree holds no build output afterwards.
+Each package builds alone: its setup.py uses its own copy of tools/ament_python.py (checked here)
+and its committed ros2_run/ shims (checked against the helper's template).
 """
 
+import filecmp
 import os
+import re
+import runpy
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -107,19 +115,70 @@ def test_config_ships_as_package_data(pip_prefix, ros_env):
     assert profile == 'True'
 
 
-def test_colcon_build_gives_ros2_run_layout(tmp_path, ros_env):
+def test_each_package_has_its_own_copy_of_the_setup_helper():
+    for pkg in PACKAGES:
+        copy = REPO / 'src' / pkg / 'ament_python.py'
+        assert copy.is_file() and filecmp.cmp(copy, REPO / 'tools' / 'ament_python.py', shallow=False), (
+            f'{copy} differs from tools/ament_python.py: run `python tools/ament_python.py`')
+
+
+def test_ros2_run_shims_follow_the_template():
+    helper = runpy.run_path(str(REPO / 'tools' / 'ament_python.py'))
+    assert tuple(helper['PACKAGES']) == tuple(PACKAGES)
+    for pkg in PACKAGES:
+        shims = sorted((REPO / 'src' / pkg / helper['SHIM_DIR']).iterdir())
+        assert shims, f'{pkg}: no ros2_run shim'
+        for shim in shims:
+            module = re.search(r'-m (\S+) "\$@"', shim.read_text()).group(1)
+            assert shim.read_text() == helper['SHIM'].format(pkg=pkg, exe=shim.name, module=module), shim
+            assert os.access(shim, os.X_OK), f'{shim} is not executable (git: mode 100755)'
+            mod = REPO / 'src' / pkg / Path(*module.split('.'))
+            assert mod.with_suffix('.py').is_file() or (mod / '__main__.py').is_file(), (shim, module)
+
+
+# what a source copy leaves out: a checkout's git data, venv and earlier outputs
+_NOT_SOURCE = shutil.ignore_patterns('.git', '.venv', 'out', 'build', 'install', 'log', '__pycache__',
+                                     '*.egg-info', '.pytest_cache', '.ruff_cache')
+
+
+def _build_output_in(tree: Path) -> list[str]:
+    return sorted(str(p.relative_to(tree)) for p in tree.rglob('*')
+                  if p.is_dir() and (p.name == 'build' or p.name.endswith('.egg-info')))
+
+
+@pytest.mark.parametrize('symlink', [False, True], ids=['plain', 'symlink-install'])
+@pytest.mark.parametrize('workspace', ['repo', 'src-alone'])
+def test_colcon_build_gives_ros2_run_layout(tmp_path, ros_env, workspace, symlink):
+    """`colcon build` in the repository (a copy: the workspace is its root, colcon.meta read) or
+    in an empty workspace holding a copy of src/ alone; plain and --symlink-install."""
+    ws = tmp_path / 'ws'
+    if workspace == 'repo':
+        shutil.copytree(REPO, ws, symlinks=True, ignore=_NOT_SOURCE)
+    else:
+        shutil.copytree(REPO / 'src', ws / 'src', symlinks=True, ignore=_NOT_SOURCE)
     colcon = Path(sys.executable).parent / 'colcon'
-    res = subprocess.run(
-        [str(colcon), '--log-base', str(tmp_path / 'log'), 'build', '--base-paths', str(REPO / 'src'),
-         '--build-base', str(tmp_path / 'build'), '--install-base', str(tmp_path / 'install')],
-        cwd=tmp_path, env=ros_env, capture_output=True, text=True, timeout=300)
+    res = subprocess.run([str(colcon), 'build', *(['--symlink-install'] if symlink else [])],
+                         cwd=ws, env=ros_env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert _build_output_in(ws / 'src') == [], 'the build wrote into the source tree'
+    if workspace == 'repo':
+        log = (ws / 'log' / 'latest_build' / 'logger_all.log').read_text()
+        assert f"Using configuration from '{ws / 'colcon.meta'}'" in log, 'colcon.meta not read'
     # The environment a user gets from `source install/setup.bash`, on a machine whose python3 is
     # the one with ROS (here: the dev venv's, first on PATH).
     base = dict(ros_env, PATH=f'{Path(sys.executable).parent}:{ros_env.get("PATH", "")}')
-    dump = subprocess.run(['bash', '-c', f'source {tmp_path}/install/setup.bash && env -0'],
+    dump = subprocess.run(['bash', '-c', f'source {ws}/install/setup.bash && env -0'],
                           env=base, capture_output=True, timeout=60)
     assert dump.returncode == 0, dump.stderr
     env = dict(kv.split('=', 1) for kv in dump.stdout.decode().split('\0') if '=' in kv)
     found = _resolve(sys.executable, env)
-    _check_layout(found, lambda pkg: tmp_path / 'install' / pkg, env)
+    _check_layout(found, lambda pkg: ws / 'install' / pkg, env)
+    # the installed (or, --symlink-install, the build space's) modules run, not the source tree's
+    code = 'import hail_sim, hail_supervisor; print(hail_sim.__file__); print(hail_supervisor.__file__)'
+    res = subprocess.run(['python3', '-c', code], env=env, capture_output=True, text=True, timeout=60)
+    where = ws / ('build' if symlink else 'install')
+    assert res.returncode == 0 and all(line.startswith(str(where)) for line in res.stdout.split()), (
+        res.stdout + res.stderr)
+    if symlink:  # a source edit is live: the build space links to the source
+        assert Path(res.stdout.split()[0]).resolve() == (ws / 'src' / 'hail_sim' / 'hail_sim'
+                                                         / '__init__.py').resolve()

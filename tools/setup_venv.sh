@@ -6,7 +6,7 @@ cd "$(dirname "$0")/.."
 VENV=.venv
 PY=${HAIL_PYTHON:-python3.11}
 command -v "$PY" >/dev/null || PY=python3
-stamp_src=$(cat requirements.txt requirements-test.txt constraints.txt tools/ament_python.py src/*/setup.py src/*/package.xml | sha256sum | cut -c1-16)
+stamp_src=$(cat requirements.txt requirements-test.txt constraints.txt tools/ament_python.py src/*/setup.py src/*/package.xml src/*/ros2_run/* | sha256sum | cut -c1-16)
 if [ -f "$VENV/.hail-setup" ] && [ "$(cat "$VENV/.hail-setup")" = "$stamp_src" ]; then
   exit 0
 fi
