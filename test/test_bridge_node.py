@@ -143,9 +143,34 @@ def test_lifecycle_services_and_invalid_transition_guard(emu, node_process, rclp
     assert emu.load_state()[0] is True
     assert transition(Transition.TRANSITION_ACTIVE_SHUTDOWN) is True
     assert emu.load_state()[0] is False
-    proc.send_signal(signal.SIGINT)
+    assert proc.wait_exit(15) == 0      # finalized: the process ends by itself
     info = exit_info(proc, emu)
     assert info['why'] == 'lifecycle shutdown' and info['safe_state_problems'] == []
+
+
+def test_node_info_lists_the_demand_subscription_on_the_bridge(emu, node_process, rclpy_node):
+    """`ros2 node info /hail_bridge` (the graph API it uses) shows the demand subscription on the
+    bridge itself, no hidden helper node; the pump takes every demand and the executor none."""
+    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true'), name='bridge')
+    proc.wait_for_output(r'bridge ready', timeout=30)
+    demand = '/hail/sim/pack_current_demand'
+
+    def subscriptions():
+        try:
+            return dict(rclpy_node.get_subscriber_names_and_types_by_node('hail_bridge', '/'))
+        except Exception:  # noqa: BLE001 - not discovered yet
+            return {}
+    subs = spin_until(rclpy_node, lambda: demand in subscriptions() and subscriptions(), 10,
+                      'the bridge node with its demand subscription')
+    assert subs[demand] == ['sensor_msgs/msg/BatteryState'], subs
+    assert '_hail_bridge_io' not in rclpy_node.get_node_names()
+    sim = Sim(rclpy_node)
+    spin_until(rclpy_node, lambda: sim.pub.subscription_count() > 0, 10, 'bridge subscription')
+    for _ in range(20):
+        sim.exchange(111.0)
+    proc.send_signal(signal.SIGINT)
+    info = exit_info(proc, emu)
+    assert info['demands'] == 20 and info['demand_takes'] == {'pump': 20, 'executor': 0}
 
 
 def test_configure_failure_is_reported_and_safe(emu, node_process, tmp_path):

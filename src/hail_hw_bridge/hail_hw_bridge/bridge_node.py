@@ -10,7 +10,9 @@ exact I/O period (the watchdog counts it) and whether the bench runs in lockstep
 
 Lifecycle: configure opens the instruments, drives them to zero, writes and reads back the
 limits; activate turns the load input (and the supply) on; deactivate, cleanup, shutdown and
-error go to the safe state. Subscribes to /hail/sim/pack_current_demand and answers each demand
+error go to the safe state; shutdown (from any state) also ends the process (exit code 0). The
+demand subscription is this node's (made at activation, served by a dedicated thread,
+ros_pump.py). Subscribes to /hail/sim/pack_current_demand and answers each demand
 on /hail/bridge/pack_feedback (same stamp); publishes the raw test pack, the temperature, the
 independent logger and /diagnostics. Whatever way it exits (exception, SIGINT, SIGTERM, a lost
 sim through the command watchdog) the instruments are left off, and the outcome (why it ended,
@@ -109,10 +111,9 @@ class BridgeNode:
             'pack_feedback', 'test_pack_state', 'test_pack_temperature', 'logger_pack_state',
             'diagnostics')}
         self._feedback_pub = self.pub['pack_feedback'].publisher
-        import rclpy
-        # the demand subscription lives on a hidden helper node, served by its own thread
-        self.io_node = rclpy.create_node('_hail_bridge_io')
+        # the demand subscription (made at activation) is this node's, served by the pump's thread
         self.pump = None
+        self.takes = {'pump': 0, 'executor': 0}  # demand messages taken by each (executor: never)
         self.fatal: BaseException | None = None
         self.timers = []
         self.telemetry_ns = int(1e9 / max(float(self.p['telemetry_rate_hz']), 1e-3))
@@ -121,6 +122,7 @@ class BridgeNode:
         self.n_demands = 0
         self.last_demand_at: float | None = None  # monotonic s: link health in the diagnostics
         self.exit_info: dict = {}
+        self.finalized = False  # lifecycle shutdown: main() ends the process
         self.restored_from = ''
         from std_srvs.srv import Trigger
         node.create_service(Trigger, contract.SERVICES['bridge_state'].name, self._srv_state)
@@ -204,7 +206,7 @@ class BridgeNode:
             from .ros_pump import DemandPump
             # the command watchdog is checked by the pump thread (every timeout/5)
             wd_period = max(self.core.watchdog.timeout_ns / 5e9, 0.001)
-            self.pump = DemandPump(self.io_node, 'pack_current_demand', self._on_demand,
+            self.pump = DemandPump(self.node, 'pack_current_demand', self._on_demand,
                                    self._on_pump_error, idle=self._on_watchdog,
                                    idle_period_s=wd_period,
                                    realtime_priority=int(self.p['realtime_priority']),
@@ -260,6 +262,8 @@ class BridgeNode:
         self.timers = []
         if self.pump is not None:
             self.pump.destroy()
+            self.takes['pump'] += self.pump.taken
+            self.takes['executor'] += self.pump.executor_callbacks
             self.pump = None
 
     def _on_pump_error(self, exc: BaseException) -> None:
@@ -288,6 +292,7 @@ class BridgeNode:
 
     def on_shutdown(self):
         self.exit_safe('lifecycle shutdown')
+        self.finalized = True   # finalized: nothing can bring it back, the process ends
         return self.TCR.SUCCESS
 
     def on_error(self):
@@ -386,6 +391,7 @@ class BridgeNode:
                 problems = [f'shutdown: {exc}']
         self.exit_info = {'why': why, 'configure_error': self.configure_error,
                           'safe_state_problems': problems, 'demands': self.n_demands,
+                          'demand_takes': dict(self.takes),
                           'published': {p.spec.name: p.count for k, p in self.pub.items()
                                         if k != 'diagnostics'},
                           'trip': (None if self.core is None or self.core.trip is None
@@ -415,7 +421,13 @@ def main(argv=None) -> int:
                 raise RuntimeError('configure failed')
             if bridge.node.trigger_activate() != TransitionCallbackReturn.SUCCESS:
                 raise RuntimeError('activate failed')
-        executor.spin()
+        while not bridge.finalized:
+            executor.spin_once(timeout_sec=0.5)
+        why = 'lifecycle shutdown'
+        # the change_state reply and the transition events are out: give them time to arrive
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
     except shutdown_exceptions() as exc:
         why = f'signal ({exc.__class__.__name__})'
         if bridge is not None and bridge.fatal is not None:
@@ -433,7 +445,6 @@ def main(argv=None) -> int:
         try:
             if bridge is not None:
                 bridge.node.destroy_node()
-                bridge.io_node.destroy_node()
         except Exception:  # noqa: BLE001
             pass
         rclpy.try_shutdown()

@@ -5,8 +5,10 @@ set over every entity of the node: lifecycle and parameter services, timers). At
 the instrument round trip, does not fit a period on a shared 2-core host. The pump waits on a wait
 set holding only the demand subscription and a guard condition (stop, SIGINT/SIGTERM), takes every
 pending message in order and hands the decoded record to the callback. The executor keeps the
-lifecycle services and the slow timers. The subscription lives on a helper node that is never
-added to an executor, so no one else takes its messages.
+lifecycle services and the slow timers. The subscription belongs to the bridge's own node (so
+`ros2 node info /hail_bridge` lists it) but sits in a callback group that no executor may run
+(:class:`PumpOnly`): the executor leaves it out of its wait set and never takes a message from
+it, so every message is taken here, once.
 """
 
 from __future__ import annotations
@@ -15,8 +17,26 @@ import threading
 import time
 
 
+def _pump_only_group():
+    from rclpy.callback_groups import CallbackGroup
+
+    class PumpOnly(CallbackGroup):
+        """Entities an executor must never wait on nor run: served by a DemandPump's thread."""
+
+        def can_execute(self, entity):
+            return False
+
+        def beginning_execution(self, entity):
+            return False
+
+        def ending_execution(self, entity):
+            pass
+
+    return PumpOnly()
+
+
 class DemandPump:
-    def __init__(self, io_node, topic_key: str, callback, on_error=None, *, idle=None,
+    def __init__(self, node, topic_key: str, callback, on_error=None, *, idle=None,
                  idle_period_s: float = 0.01, realtime_priority: int = 0, decode_raw=None):
         from hail_msgs_py import contract, convert
         from hail_msgs_py.ros import qos_profile
@@ -27,17 +47,19 @@ class DemandPump:
         self._rclpy = _rclpy
         self.spec = contract.TOPICS[topic_key]
         self._convert = convert
-        self.node = io_node
+        self.node = node
         self.callback = callback
         self.on_error = on_error
         self.decode_raw = decode_raw        # bytes -> record (fast path), else convert.from_msg
         self.idle = idle                    # called at least every idle_period_s (the watchdog)
         self.idle_period_ns = int(idle_period_s * 1e9)
-        self.sub = io_node.create_subscription(convert.message_class(self.spec), self.spec.name,
-                                               lambda _m: None, qos_profile(self.spec.qos))
-        self._wake = GuardCondition(None, None, context=io_node.context)
-        self._sig = SignalHandlerGuardCondition(context=io_node.context)
-        self._ws = _rclpy.WaitSet(1, 2, 0, 0, 0, 0, io_node.context.handle)
+        self.executor_callbacks = 0   # an executor ran the subscription: never (tests check it)
+        self.sub = node.create_subscription(convert.message_class(self.spec), self.spec.name,
+                                            self._executor_took, qos_profile(self.spec.qos),
+                                            callback_group=_pump_only_group())
+        self._wake = GuardCondition(None, None, context=node.context)
+        self._sig = SignalHandlerGuardCondition(context=node.context)
+        self._ws = _rclpy.WaitSet(1, 2, 0, 0, 0, 0, node.context.handle)
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._run, name='hail-bridge-demand-pump',
                                        daemon=True)
@@ -46,6 +68,9 @@ class DemandPump:
         self.realtime_priority = realtime_priority
         self.realtime: dict = {}
         self._started = threading.Event()
+
+    def _executor_took(self, _msg) -> None:
+        self.executor_callbacks += 1
 
     def start(self) -> 'DemandPump':
         self.thread.start()
