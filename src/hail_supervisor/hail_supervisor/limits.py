@@ -25,7 +25,8 @@ def limits_of(manifest) -> LimitsConfig:
 
 @dataclass(frozen=True)
 class LimitEvent:
-    kind: str  # soc, soc_start, cell_voltage, temperature, temperature_warn, bridge_trip, stale_*, lost_*
+    kind: str  # soc, soc_start, cell_voltage, temperature, temperature_warn, bridge_trip, bridge_lifecycle,
+    # stale_*, lost_*
     level: r.Level
     action: Action
     message: str
@@ -147,6 +148,17 @@ class LimitMonitor:
                              f'the bridge reports {fb.health.name} with the load '
                              f'{"on" if fb.load_on else "off"}', health=fb.health.name)
         return ev
+
+    def on_bridge_transition(self, transition: str, start: str, goal: str, asked: bool) -> list[LimitEvent]:
+        """A lifecycle transition of the bridge (its transition_event). One that leaves `active`
+        and was not asked for by the shutdown sequence (`asked`) means the bench is no longer
+        driven by the trial (error processing, a shutdown or deactivate by someone else): a safe
+        stop, whatever the actions say (no other action can carry the trial on)."""
+        if start != 'active' or asked:
+            return []
+        return self._fire('bridge_lifecycle', r.Level.ERROR, Action.SAFE_STOP,
+                          f'the bridge left active unasked: {transition} ({start} -> {goal})',
+                          transition=transition, start=start, goal=goal)
 
     def check_silence(self, now: float) -> list[LimitEvent]:
         """Stale and lost sources (only once a source has been heard from)."""

@@ -5,7 +5,9 @@
 
 Checks (hail_supervisor.limits, with the limits of the run manifest, resolved from the trial's
 `limits` section, and its test pack): SOC window, test-pack cell voltage (over the test pack's
-cells in series), temperature, bridge trips, stale data and lost nodes; every event goes to
+cells in series), temperature, bridge trips, stale data and lost nodes, and the bridge's lifecycle
+(/hail_bridge/transition_event: a bridge that leaves `active` unasked, by error processing or a
+shutdown or deactivate from elsewhere, is a safe stop); every event goes to
 /hail/supervisor/events (so into the bag) with its action. On end_trial or safe_stop, and when the
 sim reports it finished, it runs the shutdown sequence once: the bridge to its safe state first
 (lifecycle deactivate), then the sim (/hail/sim/stop), then the bag (/hail/recorder/close), each
@@ -39,6 +41,8 @@ PARAMETERS = (
     Param('service_timeout_s', 5.0, 'wall time to wait for each shutdown step', 's', min=0.1),
 )
 EXIT_COMPLETE, EXIT_FAILED = 0, 3
+_TRANSITION_INTO = {'deactivating': 'deactivate', 'shuttingdown': 'shutdown', 'errorprocessing': 'error',
+                    'cleaningup': 'cleanup', 'configuring': 'configure', 'activating': 'activate'}
 
 
 class Supervisor:
@@ -79,6 +83,12 @@ class Supervisor:
                            ('test_pack_temperature', mon.on_temperature), ('pack_feedback', mon.on_feedback)):
             create_record_subscription(node, key, self._checked(check))
         create_record_subscription(node, 'diagnostics', self._on_diagnostics)
+        self.bridge_state = ''  # the bridge's lifecycle state, as its transition events tell
+        if hail:
+            from lifecycle_msgs.msg import TransitionEvent
+            # rcl's lifecycle publisher: reliable, volatile, depth 10 (the default profile)
+            node.create_subscription(TransitionEvent, f'/{self.bridge_node}/transition_event',
+                                     self._on_bridge_transition, 10)
         self.sim_finished = False
         # once the trial is ending, silence is expected: stop checking it
         node.create_timer(self.check_period, self._check_silence)
@@ -148,6 +158,15 @@ class Supervisor:
                 self.sim_finished = True
                 self._event('trial.sim_finished', r.Level.ERROR if failed else r.Level.OK, e.message)
                 self._start_sequence(f'the sim finished: {e.message}', failed=failed)
+
+    def _on_bridge_transition(self, ev) -> None:
+        with self.data_lock:
+            self.bridge_state = ev.goal_state.label
+            # rcl leaves the transition's label empty in these events: named by where it goes
+            what = ev.transition.label or _TRANSITION_INTO.get(ev.goal_state.label,
+                                                               f'transition {ev.transition.id}')
+            self._handle(self.monitor.on_bridge_transition(
+                what, ev.start_state.label, ev.goal_state.label, asked=self.sequence_started.is_set()))
 
     def _srv_safe_stop(self, req, resp):
         resp.success = not self.sequence_started.is_set()
@@ -244,6 +263,8 @@ class Supervisor:
         from lifecycle_msgs.srv import ChangeState, GetState
         if not self.bridge_node:
             return True, 'no bridge in this trial'
+        if self.bridge_state in ('shuttingdown', 'finalized'):  # its process ends: nothing to ask
+            return True, f'bridge {self.bridge_state} by a lifecycle shutdown: safe state, process ending'
         st, err = self._call(GetState, f'/{self.bridge_node}/get_state', GetState.Request())
         if st is None:
             return False, f'bridge state unknown ({err})'
