@@ -210,3 +210,72 @@ def test_a_run_that_cannot_be_resolved_starts_nothing(node_process, tmp_path, ar
     assert proc.wait_exit(60) == 2
     assert message in proc.output(), proc.output_tail()
     assert not out.exists()  # no run directory, no process
+
+
+def test_the_params_a_trial_leaves_start_the_graph_by_hand(node_process, tmp_path):
+    """docs/run.md, 'Starting the graph by hand': each node as `ros2 run` starts it (python -m
+    <module> --ros-args --params-file <run>/params/<node>.yaml), from what a trial left, in the
+    documented order: emulator, recorder, supervisor, sim (it waits for its readers and the
+    bridge, nothing energized), bridge last (its first-command watchdog starts at activation)."""
+    out = tmp_path / 'run'
+    assert hail_trial(node_process, out, '--bench', 'emulated', '--duration', '3',
+                      '--no-report').wait_exit(240) == 0
+    # the same run directory again: the trial's outputs moved aside (the recorder wants a new bag)
+    for name in ('bag', 'results', 'bench.json'):
+        (out / name).rename(out / f'{name}.trial')
+    params = out / 'params'
+    assert all(str(out.resolve()) in v for v in yaml.safe_load(
+        (params / 'bridge.yaml').read_text())['/**']['ros__parameters'].values() if isinstance(v, str)), \
+        'the params name absolute paths'
+
+    def node(module, name):
+        return node_process([sys.executable, '-m', module, '--ros-args', '--params-file',
+                             str(params / f'{name}.yaml')], name=name)
+
+    emu = node_process([sys.executable, '-m', 'hail_hw_bridge.emulator', '--manifest',
+                        str(out / 'manifest.json'), '--ready-file', str(out / 'bench.json'), '--no-pty'],
+                       name='bench_emulator')
+    wait_until(lambda: (out / 'bench.json').exists(), 60, 'the emulator ready file')
+    rec = node('hail_supervisor.recorder_node', 'recorder')
+    sup = node('hail_supervisor.supervisor_node', 'supervisor')
+    sup.wait_for_output(r'supervisor\.start', 60)
+    sim = node('hail_sim.sim_node', 'sim')
+    sim.wait_for_output(r'trial .* periods', 120)  # built: now waiting for its readers
+    bridge = node('hail_hw_bridge.bridge_node', 'bridge')
+    assert sup.wait_exit(180) == 0, sup.output_tail() + sim.output_tail()
+    assert sim.wait_exit(30) == 0 and rec.wait_exit(30) == 0
+    result = json.loads((out / 'results' / 'sim.json').read_text())
+    assert result['periods'] == 300 and 'mission duration reached' in result['reason']
+    sent = 300 + result['first_demand_resends']  # an unanswered first demand is sent again
+    demands = [t for t, _, _, _ in read_bag(out / 'bag') if t == '/hail/sim/pack_current_demand']
+    assert len(demands) == sent
+    bridge.send_signal(signal.SIGINT)  # the supervisor left it inactive (load off)
+    assert bridge.wait_exit(15) == 0
+    info = json.loads((out / 'results' / 'bridge.json').read_text())
+    assert info['demands'] == sent and info['demand_takes'] == {'pump': sent, 'executor': 0}
+    assert emu.poll() is None
+
+
+def test_a_bridge_shut_down_from_elsewhere_is_a_safe_stop(node_process, tmp_path, rclpy_node):
+    """The supervisor follows /hail_bridge/transition_event: a lifecycle shutdown it did not ask
+    for (here from another process, as `ros2 lifecycle set /hail_bridge shutdown`) fails the trial
+    through the shutdown sequence; the bridge's process ends by itself."""
+    from harness import spin_until
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    out = tmp_path / 'run'
+    proc = hail_trial(node_process, out, '--bench', 'emulated', '--duration', '120')
+    wait_until(lambda: sim_started(out), 120, 'the sim to start')
+    cli = rclpy_node.create_client(ChangeState, '/hail_bridge/change_state')
+    assert cli.wait_for_service(timeout_sec=10)
+    fut = cli.call_async(ChangeState.Request(transition=Transition(id=Transition.TRANSITION_ACTIVE_SHUTDOWN)))
+    assert spin_until(rclpy_node, lambda: fut.done() and fut.result(), 15, 'shutdown reply').success
+    assert proc.wait_exit(120) == 3, proc.output_tail()
+    run, gone = children_gone(out)
+    assert gone and run['outcome'] == 'failed' and not _pids_alive(out)
+    assert 'the bridge left active unasked: shutdown' in run['reason'], run['reason']
+    kinds = [e[1] for e in run['events']]
+    assert (kinds.index('limit.bridge_lifecycle') < kinds.index('shutdown.bridge')
+            < kinds.index('shutdown.bag'))
+    assert run['exit_codes']['bridge'] == 0 and run['bridge']['why'] == 'lifecycle shutdown'
+    assert (out / 'report' / 'report.md').exists()

@@ -218,8 +218,15 @@ class LockstepDriver(Driver):
     most that many periods ahead of the recorder's /hail/recorder/progress (demands deferred), and a
     snapshot waits until the bag holds its period. While paused a 0 A keep-alive for the pending
     demand goes out every PAUSED_TICK_S (the bridge's command watchdog stays fed; its replies are
-    not used). No reply within reply_timeout_s ends the run ("bridge lost").
+    not used). No reply within reply_timeout_s ends the run ("bridge lost"). The first demand is
+    sent again every FIRST_RESEND_S until its reply arrives: the sim sees the bridge's reader and
+    writer before the bridge's participant has necessarily matched the sim's feedback reader (the
+    two directions of discovery are independent), and a reply sent before that is lost (volatile
+    QoS). Same stamp, so the bridge's answer is the same (lockstep: the bench time does not move)
+    and the sim counts the extra reply as a duplicate.
     """
+
+    FIRST_RESEND_S = 0.25
 
     def __init__(self, sim):
         from std_srvs.srv import Trigger
@@ -249,6 +256,8 @@ class LockstepDriver(Driver):
             create_record_subscription(sim.node, 'recorder_progress', self._on_recorder_progress)
         self.held_fb: r.PackFeedback | None = None  # the reply received while paused
         self.last_progress = time.monotonic()
+        self.first: tuple | None = None  # (first demand, wall time sent) until its reply arrives
+        self.first_resends = 0
 
     # -- start -----------------------------------------------------------------------------------
     def prepare(self, executor) -> None:
@@ -333,6 +342,7 @@ class LockstepDriver(Driver):
             return
         if demand is None and not sim.loop.finished:
             return  # a duplicate
+        self.first = None
         self.last_progress = time.monotonic()
         sim.after_period()
         if self.coupled and sim.store:
@@ -383,7 +393,13 @@ class LockstepDriver(Driver):
                 sim.finish()
             else:
                 sim.pub['pack_current_demand'].publish(demand)
+                self.first = (demand, time.monotonic())
             return
+        if (self.first is not None and not sim.paused
+                and time.monotonic() - self.first[1] > self.FIRST_RESEND_S):
+            sim.pub['pack_current_demand'].publish(self.first[0])  # unanswered: maybe unheard
+            self.first = (self.first[0], time.monotonic())
+            self.first_resends += 1
         if sim.paused:
             if sim.paused_tick():
                 self._keepalive()
@@ -535,6 +551,9 @@ class LockstepDriver(Driver):
         if self.held_fb is not None:
             fb, self.held_fb = self.held_fb, None
             self._step(fb)
+
+    def result_extra(self) -> dict:
+        return {'first_demand_resends': self.first_resends}
 
     def on_finish(self) -> None:
         sim = self.sim

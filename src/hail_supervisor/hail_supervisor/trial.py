@@ -145,9 +145,10 @@ class TrialRunner:
     def _sim_params(self, resume: str = '') -> dict:
         p = {'manifest': str(self.manifest_path), 'result_file': str(self.results / 'sim.json'),
              'snapshot_dir': str((self.dir / 'snapshots').resolve()),
-             # start only once the recorder, the supervisor and this runner hear the sim, and the
-             # bridge and the recorder hear its demands: the bag holds the first period too
-             'min_state_subscribers': 3, 'min_demand_subscribers': 2}
+             # start only once the recorder and the supervisor hear the sim, and the bridge and
+             # the recorder hear its demands: the bag holds the first period too (this runner's
+             # progress view is not counted: the same file starts the graph by hand)
+             'min_state_subscribers': 2, 'min_demand_subscribers': 2}
         if self.timing == 'lockstep':
             # a starved recorder slows the trial instead of losing messages: 2000 periods of
             # slack, well inside the loop topics' depth of 10 000
@@ -172,16 +173,12 @@ class TrialRunner:
 
     def _start_emulator(self) -> str:
         """hail-bench with the manifest's test pack; returns its endpoints file."""
-        ready = self.dir / 'bench.json'
+        ready = (self.dir / 'bench.json').resolve()  # absolute: the bridge's params name it
         ready.unlink(missing_ok=True)  # a restart: the new emulator's ports, not the old ones
-        tp, emu = self.manifest.test_pack, self.manifest.emulator
-        args = ['--ready-file', str(ready), '--imperfections', emu.imperfections, '--seed', str(emu.seed),
-                '--no-pty', '--cell', tp.cell, '--series', str(tp.series), '--parallel', str(tp.parallel)]
-        if emu.lockstep:
-            args.append('--lockstep')
-        if emu.latency_s:
-            args += ['--latency', f'load={emu.latency_s}']
-        proc = self._start('bench_emulator', python_module('hail_hw_bridge.emulator', *args))
+        # its test pack and settings from the manifest (the same command starts it by hand)
+        proc = self._start('bench_emulator', python_module(
+            'hail_hw_bridge.emulator', '--manifest', str(self.manifest_path), '--ready-file', str(ready),
+            '--no-pty'))
         self._wait(proc, ready.exists, 'the bench emulator')
         return str(ready)
 

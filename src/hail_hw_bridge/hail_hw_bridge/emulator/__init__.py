@@ -1,7 +1,9 @@
 """The bench emulator (``hail-bench``): a DC load, DC supply, DAQ and logger on loopback/ptys.
 
 Run ``python -m hail_hw_bridge.emulator --help``. On start it prints one JSON line with its pid and
-endpoints (TCP ports on 127.0.0.1 and pty paths); SIGTERM/SIGINT stop it cleanly.
+endpoints (TCP ports on 127.0.0.1 and pty paths); SIGTERM/SIGINT stop it cleanly. With
+``--manifest <run>/manifest.json`` the test pack and the emulator settings (imperfections, seed,
+lockstep, load latency) are the run's, as `hail trial` starts it; options given besides override.
 """
 
 from __future__ import annotations
@@ -22,10 +24,26 @@ def _kv(items: list[str], cast) -> dict:
     return out
 
 
+def _manifest_defaults(path: str) -> dict:
+    """The emulator's part of a run manifest, as argument defaults."""
+    from hail_msgs_py.manifest import load_manifest
+    try:
+        m = load_manifest(path)
+    except (ValueError, FileNotFoundError) as e:
+        raise SystemExit(f'hail-bench: --manifest {path}: {e}') from None
+    if m.test_pack is None or m.emulator is None:
+        raise SystemExit(f'hail-bench: --manifest {path}: the run has no emulated bench')
+    emu, tp = m.emulator, m.test_pack
+    return {'cell': tp.cell, 'series': tp.series, 'parallel': tp.parallel, 'seed': emu.seed,
+            'imperfections': emu.imperfections, 'lockstep': emu.lockstep,
+            'latency': [f'load={emu.latency_s}'] if emu.latency_s else []}
+
+
 def parse_args(argv=None):
     from .frontends import LOAD_PERSONAS, SUPPLY_PERSONAS
 
     p = argparse.ArgumentParser(prog='hail-bench', description=__doc__)
+    p.add_argument('--manifest', help="a run manifest: the run's test pack and emulator settings")
     p.add_argument('--load-persona', default='n3300a', choices=LOAD_PERSONAS)
     p.add_argument('--supply-persona', default='generic', choices=SUPPLY_PERSONAS)
     p.add_argument('--port', action='append', default=[],
@@ -46,6 +64,9 @@ def parse_args(argv=None):
     p.add_argument('--ready-file', help='also write the endpoint JSON here (atomically)')
     p.add_argument('--realtime-priority', type=int, default=0,
                    help='ask for SCHED_FIFO at this priority (0 = do not ask)')
+    known, _ = p.parse_known_args(argv)
+    if known.manifest:
+        p.set_defaults(**_manifest_defaults(known.manifest))
     return p.parse_args(argv)
 
 
