@@ -105,3 +105,16 @@ def test_the_bridge_is_not_lost_while_the_sim_is_silent():
     assert m.check_silence(11.0) == []  # the bridge's silence counts from 10.0, not from 0.0
     m.on_sim_pack(pack(soc=0.85), 11.4)
     assert [e.kind for e in m.check_silence(11.6)] == ['lost_bridge']  # the sim runs, no reply
+
+
+def test_a_bridge_leaving_active_unasked_is_a_safe_stop_once():
+    m = LimitMonitor(LimitsConfig(), test_series=5)
+    # starting up, and the shutdown sequence's own deactivate: nothing to report
+    assert m.on_bridge_transition('configure', 'unconfigured', 'configuring', asked=False) == []
+    assert m.on_bridge_transition('activate', 'inactive', 'activating', asked=False) == []
+    assert m.on_bridge_transition('deactivate', 'active', 'deactivating', asked=True) == []
+    ev = m.on_bridge_transition('error', 'active', 'errorprocessing', asked=False)
+    assert [(e.kind, e.action, e.level) for e in ev] == [
+        ('bridge_lifecycle', Action.SAFE_STOP, r.Level.ERROR)]
+    assert 'left active unasked: error (active -> errorprocessing)' in ev[0].message
+    assert m.on_bridge_transition('shutdown', 'active', 'shuttingdown', asked=False) == []  # latched
