@@ -87,6 +87,23 @@ def test_lockstep_with_a_bridge_peer_is_deterministic(rclpy_node, node_process, 
     assert res['hail_j'] < res['twin_j'] * 0.975
 
 
+def test_lockstep_sends_an_unanswered_first_demand_again(rclpy_node, node_process, tmp_path):
+    """A first reply lost (the bridge's writer had not matched the sim's reader yet) is not a lost
+    bridge: the sim sends the first demand again, and the run is the same."""
+    bridge = BridgePeer(rclpy_node)
+    bridge.answering = False
+    proc = sim_node(node_process, tmp_path, duration_s=2.0, **HAIL)
+    spin_until(rclpy_node, lambda: len(bridge.demands) >= 2, 60, 'the first demand, twice')
+    bridge.answering = True
+    spin_until(rclpy_node, lambda: proc.poll() is not None, 60, 'the lockstep run to end')
+    res = result_of(proc, 5)
+    assert res['exit_code'] == 0 and res['periods'] == 200 and res['first_demand_resends'] >= 1
+    stamps = [d.stamp_ns for d in bridge.demands]
+    assert set(stamps[:res['first_demand_resends'] + 1]) == {0}
+    assert stamps[res['first_demand_resends'] + 1:] == [j * 10_000_000 for j in range(1, 200)]
+    assert res['charge_c'] == reference_loop(2.0).energies()['charge_c']
+
+
 def test_lockstep_ends_when_the_bridge_is_lost(rclpy_node, node_process, tmp_path):
     bridge = BridgePeer(rclpy_node)
     proc = sim_node(node_process, tmp_path, 'reply_timeout_s:=1.0', **HAIL)
