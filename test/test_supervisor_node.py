@@ -11,9 +11,10 @@ DEMO = 'uuv_lwv_3kt_demo'
 
 
 def trial_with_limits(tmp_path, timing='', duration_s=None, **limits):
-    """A pure run's manifest: the demo trial, averaged, with these limits."""
+    """A pure run's manifest: the demo trial, averaged, with these limits. Realtime runs here test
+    the supervisor, not lateness: a late tick (about 1 run in 5 under load, issue 15) continues."""
     return write_run_manifest(tmp_path / 'manifest.json', DEMO, sim={'fidelity': 'averaged'}, limits=limits,
-                              timing=timing, duration_s=duration_s)
+                              timing=timing, duration_s=duration_s, overrun_policy='continue')
 
 
 def bag_events(bag):
