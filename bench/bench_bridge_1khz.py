@@ -43,7 +43,8 @@ def sim_standin(duration_s: float, period_s: float, out_path: str, priority: int
     from hail_msgs_py.ros import RecordPublisher, init
     rclpy = init()
 
-    node = rclpy.create_node('hail_bench_sim_standin')
+    from hail_msgs_py.contract import DEFAULT_NAMESPACE
+    node = rclpy.create_node('hail_bench_sim_standin', namespace=DEFAULT_NAMESPACE)  # the bridge's
     pub = RecordPublisher(node, 'pack_current_demand')
     raw_pub = pub.publisher
     sent: dict[int, float] = {}

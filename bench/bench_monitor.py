@@ -32,7 +32,8 @@ def main() -> int:
     out = Path(tempfile.mkdtemp(prefix='hail-bench-monitor-')) / 'run'
     hail = [sys.executable, '-m', 'hail_supervisor.cli']
     trial = NodeProcess([*hail, 'trial', 'uuv_lwv_3kt_demo', '--bench', 'emulated', '--timing', 'realtime',
-                         '--fidelity', 'averaged', '--duration', '600', '--out', str(out), '--no-progress'],
+                         '--fidelity', 'averaged', '--duration', '600', '--out', str(out), '--no-progress',
+                         '--domain', str(lease.domain_id)],  # this bench's domain, not a leased one
                         env, name='trial').start()
     shown = []
     start = time.monotonic()

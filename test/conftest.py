@@ -113,14 +113,17 @@ def node_process(ros_env):
 
 @pytest.fixture
 def rclpy_node(request):
-    """An in-process rclpy node in its own context (shut down at teardown)."""
+    """An in-process rclpy node in its own context (shut down at teardown), in the default trial
+    namespace (/hail): the contract's relative names resolve as in the nodes under test."""
     import rclpy
+    from hail_msgs_py import contract
     from hail_msgs_py.env import apply_ros_defaults
     apply_ros_defaults()
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node(f'test_{request.node.name[:40]}'.replace('[', '_').replace(']', '_')
-                             .replace('-', '_').replace('.', '_'), context=ctx)
+                             .replace('-', '_').replace('.', '_'), context=ctx,
+                             namespace=contract.DEFAULT_NAMESPACE)
     yield node
     node.destroy_node()
     ctx.try_shutdown()

@@ -116,8 +116,9 @@ def test_lifecycle_services_and_invalid_transition_guard(emu, node_process, rclp
     from lifecycle_msgs.srv import ChangeState, GetState
 
     proc = node_process(bridge_args(emu), name='bridge')
-    change = rclpy_node.create_client(ChangeState, '/hail_bridge/change_state')
-    get = rclpy_node.create_client(GetState, '/hail_bridge/get_state')
+    # the lifecycle services are the node's own, in its namespace (/hail by default)
+    change = rclpy_node.create_client(ChangeState, '/hail/hail_bridge/change_state')
+    get = rclpy_node.create_client(GetState, '/hail/hail_bridge/get_state')
     assert change.wait_for_service(timeout_sec=30) and get.wait_for_service(timeout_sec=10)
 
     def call(client, req):

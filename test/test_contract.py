@@ -61,12 +61,44 @@ def test_every_topic_has_a_sample_and_a_codec():
         assert convert.message_class(spec).__name__ == spec.msg_type.split('/')[-1], key
 
 
-def test_topic_names_are_under_hail_except_ros_standard_ones():
+def test_names_are_relative_to_the_trial_namespace_except_ros_standard_ones():
     for spec in contract.TOPICS.values():
-        assert spec.name.startswith('/hail/') or spec.name in ('/diagnostics', '/clock')
+        assert not spec.name.startswith('/') or spec.name in ('/diagnostics', '/clock'), spec.name
+        assert spec.is_global == (spec.name in ('/diagnostics', '/clock'))
+        assert spec.full_name().startswith('/hail/') or spec.is_global
+        assert spec.full_name('/rig2').startswith('/rig2/') or spec.full_name('/rig2') == spec.name
     assert len({s.name for s in contract.TOPICS.values()}) == len(contract.TOPICS)
     for s in contract.SERVICES.values():
-        assert s.name.startswith('/hail/')
+        assert not s.name.startswith('/') and s.full_name().startswith('/hail/')
+    assert contract.TOPICS['sim_pack_state'].full_name() == '/hail/sim/pack_state'
+    assert contract.TOPICS['sim_pack_state'].full_name('/lab/rig2') == '/lab/rig2/sim/pack_state'
+    assert contract.TOPICS['sim_pack_state'].full_name('/') == '/sim/pack_state'
+    assert contract.resolve_name(contract.BRIDGE_GET_STATE, '/rig2') == '/rig2/hail_bridge/get_state'
+    assert contract.resolve_name('/clock', '/rig2') == '/clock'
+
+
+@pytest.mark.parametrize('ns', ['/', '/hail', '/rig2', '/lab/rig_2', '/_x', '/A1/b2'])
+def test_valid_namespaces(ns):
+    assert contract.validate_namespace(ns) == ns
+
+
+@pytest.mark.parametrize('ns, why', [('', 'must not be empty'), ('rig2', 'must be absolute'),
+                                     ('/rig2/', 'must not end with /'), ('/a//b', 'empty token'),
+                                     ('/2rig', 'starts with a digit'), ('/rig-2', 'only letters'),
+                                     ('/rig 2', 'only letters'), ('/~', 'only letters'),
+                                     ('/' + 'a' * 250, 'longer than')])
+def test_invalid_namespaces_are_named(ns, why):
+    with pytest.raises(ValueError, match=why):
+        contract.validate_namespace(ns)
+
+
+def test_diagnostics_statuses_are_told_apart_by_namespace():
+    here = r.StatusEntry(r.Level.OK, 'hail_sim: loop', 'x', values=(('namespace', '/rig2'),))
+    other = r.StatusEntry(r.Level.OK, 'hail_sim: loop', 'x', values=(('namespace', '/hail'),))
+    unnamed = r.StatusEntry(r.Level.OK, 'other_node: x', 'x')
+    assert contract.entry_namespace(here) == '/rig2' and contract.entry_namespace(unnamed) is None
+    assert contract.from_namespace(here, '/rig2') and not contract.from_namespace(other, '/rig2')
+    assert contract.from_namespace(unnamed, '/rig2')  # names none: a single rig's old bag
 
 
 def test_loop_topics_are_reliable_and_events_latched():
@@ -128,6 +160,8 @@ def test_record_dict_round_trip():
 
 def test_dds_names():
     assert contract.dds_topic_name('/hail/sim/pack_state') == 'rt/hail/sim/pack_state'
+    assert contract.dds_topic_name('sim/pack_state') == 'rt/hail/sim/pack_state'
+    assert contract.dds_topic_name('sim/pack_state', '/rig2') == 'rt/rig2/sim/pack_state'
     assert contract.dds_type_name('sensor_msgs/msg/BatteryState') == 'sensor_msgs::msg::dds_::BatteryState_'
 
 
@@ -189,6 +223,27 @@ def test_domain_lease_is_exclusive(tmp_path):
             env.DomainLease(tmp_path, first=5, last=6)
     with env.DomainLease(tmp_path, first=5, last=6) as c:
         assert c.domain_id == 5
+
+
+def test_trial_lease_is_exclusive_per_domain_and_namespace(tmp_path):
+    with env.TrialLease('/hail', lock_dir=tmp_path) as a, env.TrialLease('/hail', lock_dir=tmp_path) as b:
+        assert a.leased and b.leased and a.domain_id != b.domain_id  # two automatic leases: two domains
+        assert 1 <= a.domain_id <= env.MAX_DOMAIN_ID and not a.shared
+        # a given domain is shared with whoever holds it, in another namespace
+        with env.TrialLease('/rig2', a.domain_id, lock_dir=tmp_path) as c:
+            assert c.domain_id == a.domain_id and c.shared and not c.leased
+            # but not in the same namespace: its nodes would answer the other trial's
+            with pytest.raises(RuntimeError, match=f'domain {a.domain_id} under namespace /rig2'):
+                env.TrialLease('/rig2', a.domain_id, lock_dir=tmp_path)
+        with pytest.raises(RuntimeError, match='under namespace /hail'):
+            env.TrialLease('/hail', b.domain_id, lock_dir=tmp_path)
+    with env.TrialLease('/hail', 7, lock_dir=tmp_path) as d:  # free: held, not shared
+        assert d.domain_id == 7 and not d.shared
+        with env.TrialLease('/hail', lock_dir=tmp_path) as e:
+            assert e.domain_id != 7  # automatic leases pass it by
+    for bad in (-1, 102, 250):
+        with pytest.raises(ValueError, match='out of range 0..101'):
+            env.TrialLease('/hail', bad, lock_dir=tmp_path)
 
 
 def test_contract_markdown_lists_every_topic_and_service():

@@ -74,6 +74,25 @@ def test_model_view_rate_eta_events_and_stale_nodes():
         assert want in text, want
 
 
+def test_model_shows_only_its_namespaces_diagnostics():
+    """/diagnostics is global: two rigs in one domain share it. A HAIL status names its namespace;
+    the monitor of /rig2 shows /rig2's (and statuses that name none, as before namespaces)."""
+    m = MonitorModel(clock=FakeClock(), namespace='/rig2')
+
+    def status(ns, state):
+        return r.StatusEntry(r.Level.OK, 'hail_sim: loop', state, 'demo',
+                             (('state', state), ('trial', 'demo'), ('namespace', ns)))
+    m.on_diagnostics(r.DiagnosticsReport(0, (status('/hail', 'finished'), status('/rig2', 'running'))))
+    m.on_diagnostics(r.DiagnosticsReport(0, (status('/hail', 'paused'),)))
+    m.on_diagnostics(r.DiagnosticsReport(0, (r.StatusEntry(r.Level.WARN, 'other: disk', 'full'),)))
+    v = m.view()
+    assert v['state'] == 'running' and set(v['nodes']) == {'hail_sim', 'other'}
+    from rich.console import Console
+    con = Console(record=True, width=130)
+    con.print(render(v, domain='7', namespace='/rig2'))
+    assert 'domain 7  namespace /rig2' in con.export_text()
+
+
 def frames(proc) -> list[dict]:
     return [json.loads(line) for line in proc.output().splitlines() if line.startswith('{"trial"')]
 
@@ -92,8 +111,10 @@ def test_monitor_and_operator_commands_on_a_live_trial(node_process, tmp_path):
     out = tmp_path / 'run'
     early = node_process(hail('monitor', '--format', 'json', '--rate', '5', '--exit-on-end',
                               '--duration', '400'), name='monitor-early')
+    # in this session's domain (a trial leases its own by default), where the monitors look
     trial = node_process(hail('trial', TRIAL, '--out', str(out), '--bench', 'emulated', '--fidelity',
-                              'averaged', '--duration', '20', '--no-progress'), name='hail-trial')
+                              'averaged', '--duration', '20', '--no-progress',
+                              '--domain', os.environ['ROS_DOMAIN_ID']), name='hail-trial')
     wait_until(lambda: any(f['state'] == 'running' for f in frames(early)), 120,
                'the early monitor sees the run')
     paused = command(node_process, 'pause')

@@ -16,6 +16,7 @@ from hail_msgs_py.ros import RecordPublisher, create_record_subscription
 from hail_supervisor.bag import SegmentedBagWriter, bag_custom_data, read_bag
 
 DEMAND = contract.TOPICS['pack_current_demand']
+DEMAND_NAME = DEMAND.full_name()  # as the recorder writes it: /hail/sim/pack_current_demand
 
 
 def _demand_cdr(i):
@@ -25,10 +26,10 @@ def _demand_cdr(i):
 def test_segments_close_into_a_valid_multi_file_bag(tmp_path):
     now = [0.0]
     w = SegmentedBagWriter(tmp_path / 'bag', segment_s=1.0, custom_data={'trial': 'x'}, clock=lambda: now[0])
-    w.add_topic(DEMAND.name, DEMAND.msg_type)
+    w.add_topic(DEMAND_NAME, DEMAND.msg_type)
     for i in range(25):
         now[0] = 0.1 * i
-        w.write(DEMAND.name, 10_000 + i, _demand_cdr(i))
+        w.write(DEMAND_NAME, 10_000 + i, _demand_cdr(i))
     # 2.4 s of writes with 1 s segments: two closed segments readable before close()
     assert w.segments_closed == 2
     before = [m[3].current for m in read_bag(tmp_path / 'bag')]
@@ -52,7 +53,7 @@ def test_segments_close_into_a_valid_multi_file_bag(tmp_path):
 
 def test_bag_writer_refuses_to_overwrite_and_empty_bag_is_valid(tmp_path):
     with SegmentedBagWriter(tmp_path / 'empty') as w:
-        w.add_topic(DEMAND.name, DEMAND.msg_type)
+        w.add_topic(DEMAND_NAME, DEMAND.msg_type)
     assert list(read_bag(tmp_path / 'empty')) == []
     with pytest.raises(FileExistsError, match='refusing to overwrite'):
         SegmentedBagWriter(tmp_path / 'empty')
@@ -73,7 +74,7 @@ def _recorded_counts(node, received):
     def cb(rep):
         for e in rep.entries:
             if e.name.startswith(contract.RECORDER_NODE):
-                received.update({k: int(v) for k, v in e.values})
+                received.update({k: int(v) for k, v in e.values if v.isdigit()})
     return create_record_subscription(node, 'diagnostics', cb)
 
 
@@ -84,18 +85,18 @@ def test_recorder_node_records_every_message_and_metadata(rclpy_node, node_proce
     _recorded_counts(rclpy_node, counts)
     spin_until(rclpy_node, lambda: all(p.subscription_count() for p in pubs.values()), 20, 'recorder subs')
     n, batch = 200, 50  # bursts of 50, as a loop publishing at its period would send them
-    fb_name = contract.TOPICS['pack_feedback'].name
+    fb_name = contract.TOPICS['pack_feedback'].full_name()
     for start in range(0, n, batch):
         for i in range(start, start + batch):
             pubs['pack_current_demand'].publish(r.PackCurrentDemand(i * 1_000_000, 0.01 * i, 27.0))
             pubs['pack_feedback'].publish(r.PackFeedback(i * 1_000_000, 26.9, 0.01 * i, 25.0))
-        spin_until(rclpy_node, lambda e=start + batch: counts.get(DEMAND.name, 0) >= e
+        spin_until(rclpy_node, lambda e=start + batch: counts.get(DEMAND_NAME, 0) >= e
                    and counts.get(fb_name, 0) >= e, 30, 'recorder to count every message')
     pubs['events'].publish(r.DiagnosticsReport(5, (r.StatusEntry(r.Level.ERROR, 'limit.soc', 'SOC 0.2'),)))
     spin_until(rclpy_node, lambda: counts.get('/hail/supervisor/events', 0) >= 1, 30, 'event recorded')
     assert rec.stop() == 0
     msgs = list(read_bag(tmp_path / 'bag'))
-    demands = [convert.from_msg(DEMAND, m) for t, _, _, m in msgs if t == DEMAND.name]
+    demands = [convert.from_msg(DEMAND, m) for t, _, _, m in msgs if t == DEMAND_NAME]
     assert [d.stamp_ns for d in demands] == [i * 1_000_000 for i in range(n)]
     assert demands[-1].current_a == pytest.approx(0.01 * (n - 1), rel=1e-6)
     events = [convert.from_msg('events', m) for t, _, _, m in msgs if t == '/hail/supervisor/events']
@@ -119,7 +120,7 @@ def test_killed_recorder_leaves_a_readable_bag_up_to_the_last_segment(rclpy_node
         return sum('segment' in ln and 'closed' in ln for ln in rec.lines) >= 2
     wait_until(publish_until_two_segments, 30, 'two closed segments', interval=0.005)
     assert rec.kill() == -signal.SIGKILL
-    got = [convert.from_msg(DEMAND, m) for t, _, _, m in read_bag(tmp_path / 'bag') if t == DEMAND.name]
+    got = [convert.from_msg(DEMAND, m) for t, _, _, m in read_bag(tmp_path / 'bag') if t == DEMAND_NAME]
     assert len(got) >= 2, 'nothing readable after the kill'
     # what is there is exactly the beginning of what was sent, in order, nothing corrupted
     assert [g.stamp_ns for g in got] == [i * 1_000_000 for i in range(len(got))]
@@ -152,7 +153,7 @@ def test_lockstep_sim_waits_for_a_starved_recorder(rclpy_node, node_process, tmp
     res = result_of(sim, 5)
     assert res['exit_code'] == 0 and res['periods'] == 1000 and res['recorder_waits'] > 0
     assert rec.stop() == 0
-    demands = [m for t, _, _, m in read_bag(tmp_path / 'bag') if t == DEMAND.name]
+    demands = [m for t, _, _, m in read_bag(tmp_path / 'bag') if t == DEMAND_NAME]
     assert len(demands) == 1000
     # a recorder that stays away: the run ends with the reason, not with a bag full of holes
     (tmp_path / 'b').mkdir()

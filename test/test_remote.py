@@ -64,7 +64,8 @@ def test_monitor_and_commands_across_namespaces(two_hosts, node_process, ros_env
     out = tmp_path / 'run'
     trial = node_process(['ip', 'netns', 'exec', ns_a, *hail(
         'trial', TRIAL, '--out', str(out), '--bench', 'emulated', '--fidelity', 'averaged',
-        '--duration', '20', '--no-progress')], env=env_a, name='trial-in-a')
+        '--duration', '20', '--no-progress', '--domain', env_a['ROS_DOMAIN_ID'])], env=env_a,
+        name='trial-in-a')
     sim_log = out / 'logs' / 'sim.log'
     wait_until(lambda: sim_log.exists() and 'periods' in sim_log.read_text(), 120, 'the sim in namespace a')
     before = rx_bytes(ns_b, veth_b)

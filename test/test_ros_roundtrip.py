@@ -1,6 +1,7 @@
 """Every contract message through real rclpy publishers and a subscriber in another process."""
 
 import json
+from dataclasses import replace
 
 from harness import python_module, spin_until, wait_until
 from test_contract import assert_record_close, sample_records
@@ -24,8 +25,12 @@ def test_each_message_type_round_trips_between_processes(rclpy_node, node_proces
         if line.startswith('{'):
             d = json.loads(line)
             got[d['topic']] = r.record_from_dict(d['record'])
+    # a status on /diagnostics gets its node's namespace (rigs of one domain share the topic)
+    diag = samples['diagnostics']
+    samples['diagnostics'] = replace(diag, entries=tuple(
+        replace(e, values=e.values + (('namespace', '/hail'),)) for e in diag.entries))
     for key, rec in samples.items():
-        assert_record_close(rec, got[contract.TOPICS[key].name], rel=1e-6)
+        assert_record_close(rec, got[contract.TOPICS[key].full_name()], rel=1e-6)
     assert echo.stop() == 0
 
 

@@ -19,7 +19,7 @@ def trial_with_limits(tmp_path, timing='', duration_s=None, **limits):
 def bag_events(bag):
     events = []
     for topic, _, _, msg in read_bag(bag):
-        if topic == contract.TOPICS['events'].name:
+        if topic == contract.TOPICS['events'].full_name():
             events += convert.from_msg('events', msg).entries
     return events
 

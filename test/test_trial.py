@@ -64,6 +64,12 @@ def test_lockstep_trial_writes_bag_and_report(node_process, tmp_path):
     assert carried == load_manifest(out)
     assert carried.timing.timing == 'lockstep' and carried.sim_pack.parallel == 111
     assert carried.test_pack.series == 5 and carried.timing.io_period_ns == 10_000_000
+    # a domain of its own, leased (not this session's), printed for `hail monitor`, in the record
+    ros = carried.ros
+    assert ros.namespace == '/hail' and ros.domain_leased
+    assert ros.domain_id != int(os.environ['ROS_DOMAIN_ID']) and run['domain_id'] == ros.domain_id
+    assert (f'ROS domain {ros.domain_id} (leased), namespace /hail; watch it with: hail monitor '
+            f'--domain {ros.domain_id} --namespace /hail') in proc.output()
     report = json.loads((out / 'report' / 'report.json').read_text())
     assert report['unanswered_demands'] == 0
     # every message the sim and the bridge published is in the bag, topic by topic
@@ -194,6 +200,9 @@ def test_lost_bridge_fails_the_trial_without_hanging(node_process, tmp_path):
     ((), {'temperature_max': 'hot'}, 'limits.temperature_max'),
     ((), {'test_pack_cells': 4}, 'limits.test_pack_cells: unknown key'),
     ((), {'cell_voltage_min': '4.3 V'}, 'cell_voltage_min must be below'),
+    (('--domain', '102'), None, 'ROS domain 102 is out of range 0..101'),
+    (('--namespace', 'rig2'), None, "namespace 'rig2' must be absolute"),
+    (('--namespace', '/rig-2'), None, "token 'rig-2' may hold only letters"),
 ])
 def test_a_run_that_cannot_be_resolved_starts_nothing(node_process, tmp_path, args, limits, message):
     """Everything is checked when the run manifest is resolved, before any process starts, and the

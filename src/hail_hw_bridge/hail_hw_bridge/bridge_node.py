@@ -10,12 +10,14 @@ exact I/O period (the watchdog counts it) and whether the bench runs in lockstep
 
 Lifecycle: configure opens the instruments, drives them to zero, writes and reads back the
 limits; activate turns the load input (and the supply) on; deactivate, cleanup, shutdown and
-error go to the safe state. Subscribes to /hail/sim/pack_current_demand and answers each demand
-on /hail/bridge/pack_feedback (same stamp); publishes the raw test pack, the temperature, the
+error go to the safe state. Subscribes to sim/pack_current_demand and answers each demand
+on bridge/pack_feedback (same stamp); publishes the raw test pack, the temperature, the
 independent logger and /diagnostics. Whatever way it exits (exception, SIGINT, SIGTERM, a lost
 sim through the command watchdog) the instruments are left off, and the outcome (why it ended,
 safe-state problems, demands, messages published, a trip, a configure error) is written to
-``result_file`` (JSON, atomically). Readiness is the lifecycle state (``/hail_bridge/get_state``).
+``result_file`` (JSON, atomically). Readiness is the lifecycle state (``hail_bridge/get_state``).
+Every name is relative to the node's namespace (/hail unless ``-r __ns:=NS``): the lifecycle
+services are ``<ns>/hail_bridge/get_state`` etc.
 """
 
 from __future__ import annotations
@@ -29,8 +31,8 @@ import traceback
 from hail_msgs_py import contract
 from hail_msgs_py import records as r
 from hail_msgs_py.manifest import load_manifest, write_json_atomic
-from hail_msgs_py.ros import (Param, RecordPublisher, declare_parameters, init, parse_node_args,
-                              shutdown_exceptions)
+from hail_msgs_py.ros import (Param, RecordPublisher, check_namespace, declare_parameters, init,
+                              parse_node_args, shutdown_exceptions)
 
 from .cdr import encode_feedback
 
@@ -88,7 +90,7 @@ class BridgeNode:
             def on_error(self, state):
                 return outer.on_error()
 
-        self.node = node = _Node(contract.BRIDGE_NODE)
+        self.node = node = _Node(contract.BRIDGE_NODE, namespace=contract.DEFAULT_NAMESPACE)
         self._guard_change_state()
         self.p = declare_parameters(node, PARAMETERS)
         self.manifest, self.manifest_error = None, ''  # main() ends the process on an error
@@ -102,6 +104,8 @@ class BridgeNode:
             self.manifest, self.manifest_error = None, str(exc)
         self.lockstep = self.manifest is not None and self.manifest.timing.timing == 'lockstep'
         self.log = node.get_logger()
+        if self.manifest is not None:
+            check_namespace(node, self.manifest)
         self.configure_error = ''  # why configure failed, for the result file
         self.core = None
         self.bench = None
@@ -110,8 +114,9 @@ class BridgeNode:
             'diagnostics')}
         self._feedback_pub = self.pub['pack_feedback'].publisher
         import rclpy
-        # the demand subscription lives on a hidden helper node, served by its own thread
-        self.io_node = rclpy.create_node('_hail_bridge_io')
+        # the demand subscription lives on a hidden helper node, served by its own thread (in
+        # this node's namespace: the demand topic's relative name resolves there)
+        self.io_node = rclpy.create_node('_hail_bridge_io', namespace=node.get_namespace())
         self.pump = None
         self.fatal: BaseException | None = None
         self.timers = []
@@ -386,7 +391,7 @@ class BridgeNode:
                 problems = [f'shutdown: {exc}']
         self.exit_info = {'why': why, 'configure_error': self.configure_error,
                           'safe_state_problems': problems, 'demands': self.n_demands,
-                          'published': {p.spec.name: p.count for k, p in self.pub.items()
+                          'published': {p.topic_name: p.count for k, p in self.pub.items()
                                         if k != 'diagnostics'},
                           'trip': (None if self.core is None or self.core.trip is None
                                    else {'health': self.core.trip.name,

@@ -3,21 +3,38 @@
 Plain data, no ROS import, so cores, docs and non-ROS clients can read it. `python -m
 hail_msgs_py.contract` prints it as a Markdown table (docs/contract.md is generated from it).
 
-Every topic lives under /hail (the recorder records the /hail tree plus /diagnostics and /clock).
+Names are relative, resolved in the node's namespace: the trial namespace, DEFAULT_NAMESPACE
+(/hail) unless `hail trial --namespace NS` or `--ros-args -r __ns:=NS` moves a node, and with it
+every one of its topics and services (`sim/pack_state` is /hail/sim/pack_state, or
+/rig2/sim/pack_state). Two exceptions, as ROS has them: /clock and /diagnostics are global, one per
+domain. Two rigs sharing a domain therefore share those two; a HAIL node's statuses on
+/diagnostics carry its namespace (the value NAMESPACE_KEY) so that every reader (supervisor,
+runner, monitor, report) keeps only its own rig's. The recorder records its namespace's topics
+plus /diagnostics and /clock, under their fully qualified names.
 DDS names: ROS topic /a/b is DDS topic rt/a/b with type <pkg>::msg::dds_::<Type>_.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 from . import records as r
 
-# Node names (one of each per trial).
+# Node names (one of each per trial, in the trial's namespace).
 SIM_NODE = 'hail_sim'
-BRIDGE_NODE = 'hail_bridge'  # a lifecycle node: /hail_bridge/change_state etc. are standard
+BRIDGE_NODE = 'hail_bridge'  # a lifecycle node: <ns>/hail_bridge/change_state etc. are standard
 SUPERVISOR_NODE = 'hail_supervisor'
 RECORDER_NODE = 'hail_recorder'
+# Relative names: the bridge's own lifecycle services (its `~/get_state`), in the namespace
+BRIDGE_GET_STATE = f'{BRIDGE_NODE}/get_state'
+BRIDGE_CHANGE_STATE = f'{BRIDGE_NODE}/change_state'
+
+# The trial namespace every node starts in unless remapped (`-r __ns:=/rig2`, `hail trial
+# --namespace /rig2`); relative contract names resolve in it.
+DEFAULT_NAMESPACE = '/hail'
+# A HAIL node's /diagnostics statuses carry this value: the node's namespace (the rig).
+NAMESPACE_KEY = 'namespace'
 
 # Nominal rates. The I/O period is a whole number of plant steps; the trial config sets the real
 # value and these are the defaults.
@@ -73,19 +90,28 @@ class TopicSpec:
     description: str
     fields: tuple[tuple[str, str], ...]  # (message field, meaning and unit)
 
+    @property
+    def is_global(self) -> bool:
+        """/clock and /diagnostics: one per domain, not moved by a namespace."""
+        return self.name.startswith('/')
+
+    def full_name(self, namespace: str = DEFAULT_NAMESPACE) -> str:
+        """The fully qualified name in ``namespace`` (what `ros2 topic list` and the bag show)."""
+        return resolve_name(self.name, namespace)
+
 
 BATTERY_STATE = 'sensor_msgs/msg/BatteryState'
 
 TOPICS: dict[str, TopicSpec] = {t.key: t for t in (
     TopicSpec(
-        'pack_current_demand', '/hail/sim/pack_current_demand', BATTERY_STATE,
+        'pack_current_demand', 'sim/pack_current_demand', BATTERY_STATE,
         r.PackCurrentDemand, QOS_LOOP, 'io', SIM_NODE,
         'Pack current the simulated pack must deliver during this I/O period.',
         (('header.stamp', 'sim time of the start of the I/O period'),
          ('current', 'demanded pack current, A, NEGATIVE = discharge (ROS BatteryState)'),
          ('voltage', 'twin model pack voltage for the same period, V (NaN if no twin)'))),
     TopicSpec(
-        'pack_feedback', '/hail/bridge/pack_feedback', BATTERY_STATE,
+        'pack_feedback', 'bridge/pack_feedback', BATTERY_STATE,
         r.PackFeedback, QOS_LOOP, 'io', BRIDGE_NODE,
         'Reply to one demand: test-pack readings scaled to the simulated pack.',
         (('header.stamp', 'the stamp of the demand answered'),
@@ -96,7 +122,7 @@ TOPICS: dict[str, TopicSpec] = {t.key: t for t in (
                                  'WATCHDOG_TIMER_EXPIRE, UNSPEC_FAILURE (instrument fault)'),
          ('power_supply_status', 'NOT_CHARGING = load input off, else DISCHARGING/CHARGING'))),
     TopicSpec(
-        'sim_pack_state', '/hail/sim/pack_state', BATTERY_STATE,
+        'sim_pack_state', 'sim/pack_state', BATTERY_STATE,
         r.PackState, QOS_TELEMETRY, 'telemetry', SIM_NODE,
         'The pack the plant runs on (its model in pure mode, the hardware feedback in HAIL modes).',
         (('header.stamp', 'sim time'), ('header.frame_id', 'source: sim'),
@@ -104,31 +130,31 @@ TOPICS: dict[str, TopicSpec] = {t.key: t for t in (
          ('charge', 'remaining charge, Ah'), ('capacity', 'full charge, Ah'),
          ('temperature', 'degC'), ('cell_voltage', 'per series cell, V (may be empty)'))),
     TopicSpec(
-        'twin_pack_state', '/hail/sim/twin_pack_state', BATTERY_STATE,
+        'twin_pack_state', 'sim/twin_pack_state', BATTERY_STATE,
         r.PackState, QOS_TELEMETRY, 'telemetry', SIM_NODE,
         'The simulated twin of the pack, run alongside the hardware in HAIL modes.',
-        (('header.frame_id', 'source: twin'), ('*', 'as /hail/sim/pack_state'))),
+        (('header.frame_id', 'source: twin'), ('*', 'as sim/pack_state'))),
     TopicSpec(
-        'test_pack_state', '/hail/bridge/test_pack', BATTERY_STATE,
+        'test_pack_state', 'bridge/test_pack', BATTERY_STATE,
         r.PackState, QOS_TELEMETRY, 'telemetry', BRIDGE_NODE,
         'Raw (unscaled, unfiltered) test-pack measurements.',
         (('header.frame_id', 'source: test_pack'), ('voltage', 'V, test pack'),
          ('current', 'A, test pack, NEGATIVE = discharge'),
          ('percentage', 'NaN: the test pack SOC is not measured'))),
     TopicSpec(
-        'logger_pack_state', '/hail/bridge/logger', BATTERY_STATE,
+        'logger_pack_state', 'bridge/logger', BATTERY_STATE,
         r.PackState, QOS_TELEMETRY, 'logger', BRIDGE_NODE,
         'The independent logger (the seed\'s external DAQ), every 2 s.',
         (('header.frame_id', 'source: logger'), ('voltage', 'V, test pack'),
          ('current', 'A, test pack, NEGATIVE = discharge'))),
     TopicSpec(
-        'test_pack_temperature', '/hail/bridge/temperature', 'sensor_msgs/msg/Temperature',
+        'test_pack_temperature', 'bridge/temperature', 'sensor_msgs/msg/Temperature',
         r.TemperatureReading, QOS_TELEMETRY, 'telemetry', BRIDGE_NODE,
         'Test-pack temperature from the LM35-style sensor path.',
         (('temperature', 'degC'), ('variance', 'degC^2, 0 = unknown'),
          ('header.frame_id', 'sensor location'))),
     TopicSpec(
-        'drive_state', '/hail/sim/drive_state', 'sensor_msgs/msg/JointState',
+        'drive_state', 'sim/drive_state', 'sensor_msgs/msg/JointState',
         r.DriveState, QOS_TELEMETRY, 'telemetry', SIM_NODE,
         'Machine and vehicle state.',
         (('name', '["motor", "vehicle"]'),
@@ -136,7 +162,7 @@ TOPICS: dict[str, TopicSpec] = {t.key: t for t in (
          ('velocity', 'motor: shaft speed, rad/s; vehicle: speed, m/s'),
          ('effort', 'motor: electromagnetic torque, N m; vehicle: traction force, N'))),
     TopicSpec(
-        'events', '/hail/supervisor/events', 'diagnostic_msgs/msg/DiagnosticArray',
+        'events', 'supervisor/events', 'diagnostic_msgs/msg/DiagnosticArray',
         r.DiagnosticsReport, QOS_EVENTS, 'event', SUPERVISOR_NODE,
         'Supervisor events: limit warnings and trips, operator commands, shutdown steps, restarts.',
         (('status[].level', 'OK/WARN/ERROR'), ('status[].name', 'event kind'),
@@ -147,9 +173,9 @@ TOPICS: dict[str, TopicSpec] = {t.key: t for t in (
         'Node health: instrument identity and state, limits, timing, link health.',
         (('status[].name', '<node>: <part>'),)),
     TopicSpec(
-        'recorder_progress', '/hail/recorder/progress', 'rosgraph_msgs/msg/Clock',
+        'recorder_progress', 'recorder/progress', 'rosgraph_msgs/msg/Clock',
         r.ClockTick, QOS_PROGRESS, 'telemetry', RECORDER_NODE,
-        'Stamp of the newest /hail/sim/pack_state the recorder has written: a lockstep sim runs at '
+        'Stamp of the newest sim/pack_state the recorder has written: a lockstep sim runs at '
         'most recorder_lead_periods ahead of it, so a starved recorder slows the trial instead of '
         'losing messages. Not recorded.',
         (('clock', 'sim time of the newest recorded pack state'),)),
@@ -169,27 +195,30 @@ class ServiceSpec:
     server: str
     description: str
 
+    def full_name(self, namespace: str = DEFAULT_NAMESPACE) -> str:
+        return resolve_name(self.name, namespace)
+
 
 SERVICES: dict[str, ServiceSpec] = {s.key: s for s in (
-    ServiceSpec('snapshot', '/hail/sim/snapshot', 'std_srvs/srv/Trigger', SIM_NODE,
+    ServiceSpec('snapshot', 'sim/snapshot', 'std_srvs/srv/Trigger', SIM_NODE,
                 'Write a snapshot now; the reply message is its path.'),
-    ServiceSpec('pause', '/hail/sim/pause', 'std_srvs/srv/SetBool', SIM_NODE,
+    ServiceSpec('pause', 'sim/pause', 'std_srvs/srv/SetBool', SIM_NODE,
                 'data=true pauses the plant (demand held at 0 A), data=false resumes.'),
-    ServiceSpec('stop', '/hail/sim/stop', 'std_srvs/srv/Trigger', SIM_NODE,
+    ServiceSpec('stop', 'sim/stop', 'std_srvs/srv/Trigger', SIM_NODE,
                 'End the trial normally.'),
-    ServiceSpec('bridge_state', '/hail/bridge/state', 'std_srvs/srv/Trigger', BRIDGE_NODE,
+    ServiceSpec('bridge_state', 'bridge/state', 'std_srvs/srv/Trigger', BRIDGE_NODE,
                 'The bridge\'s complete state as JSON in the reply message (filters, slew limiter, '
                 'protection counters, the emulator\'s state in lockstep), for a snapshot taken at a '
                 'period boundary; success=false (and why) unless active and untripped.'),
-    ServiceSpec('safe_stop', '/hail/supervisor/safe_stop', 'std_srvs/srv/Trigger', SUPERVISOR_NODE,
+    ServiceSpec('safe_stop', 'supervisor/safe_stop', 'std_srvs/srv/Trigger', SUPERVISOR_NODE,
                 'Operator safe stop: bridge to the safe state first, then the sim, then the bag.'),
-    ServiceSpec('operator_pause', '/hail/supervisor/pause', 'std_srvs/srv/SetBool', SUPERVISOR_NODE,
+    ServiceSpec('operator_pause', 'supervisor/pause', 'std_srvs/srv/SetBool', SUPERVISOR_NODE,
                 'Operator pause (data=true) / resume (data=false): forwarded to the sim, the reply '
                 'is the sim\'s confirmation, both recorded as events.'),
-    ServiceSpec('operator_snapshot', '/hail/supervisor/snapshot', 'std_srvs/srv/Trigger',
+    ServiceSpec('operator_snapshot', 'supervisor/snapshot', 'std_srvs/srv/Trigger',
                 SUPERVISOR_NODE, 'Operator snapshot now: forwarded to the sim, the path recorded as an '
                 'event.'),
-    ServiceSpec('close_bag', '/hail/recorder/close', 'std_srvs/srv/Trigger', RECORDER_NODE,
+    ServiceSpec('close_bag', 'recorder/close', 'std_srvs/srv/Trigger', RECORDER_NODE,
                 'Close the bag (the last step of a shutdown) and exit.'),
 )}
 
@@ -201,8 +230,60 @@ def topic(key: str) -> TopicSpec:
         raise KeyError(f'unknown HAIL topic {key!r}; known: {", ".join(TOPICS)}') from None
 
 
-def dds_topic_name(ros_name: str) -> str:
-    return 'rt' + ros_name
+def dds_topic_name(ros_name: str, namespace: str = DEFAULT_NAMESPACE) -> str:
+    """DDS topic of a ROS topic (a relative name resolved in ``namespace`` first)."""
+    return 'rt' + resolve_name(ros_name, namespace)
+
+
+_TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*\Z')
+NAMESPACE_MAX_LENGTH = 200  # rmw allows a little more (its node name budget); plenty for a rig
+
+
+def validate_namespace(namespace: str) -> str:
+    """``namespace`` if it is a valid ROS node namespace (absolute, tokens of letters, digits and
+    underscores not starting with a digit, no empty token, no trailing slash but for the root
+    '/'); ValueError naming the problem otherwise. Plain Python, the rules of rmw_validate_namespace."""
+    ns = namespace
+    if not isinstance(ns, str) or not ns:
+        raise ValueError('a ROS namespace must not be empty (the root namespace is /)')
+    if not ns.startswith('/'):
+        raise ValueError(f'namespace {ns!r} must be absolute, starting with / (e.g. /{ns})')
+    if len(ns) > NAMESPACE_MAX_LENGTH:
+        raise ValueError(f'namespace {ns!r} is longer than {NAMESPACE_MAX_LENGTH} characters')
+    if ns == '/':
+        return ns
+    if ns.endswith('/'):
+        raise ValueError(f'namespace {ns!r} must not end with / (use {ns.rstrip("/") or "/"})')
+    for token in ns[1:].split('/'):
+        if not token:
+            raise ValueError(f'namespace {ns!r} has an empty token (//)')
+        if not _TOKEN.match(token):
+            why = 'starts with a digit' if token[0].isdigit() else 'may hold only letters, digits and _'
+            raise ValueError(f'namespace {ns!r}: token {token!r} {why}')
+    return ns
+
+
+def resolve_name(name: str, namespace: str = DEFAULT_NAMESPACE) -> str:
+    """A contract name as ROS resolves it in a node of ``namespace``: an absolute name (/clock,
+    /diagnostics) stays, a relative one goes under the namespace."""
+    if name.startswith('/'):
+        return name
+    return f'{namespace.rstrip("/")}/{name}'
+
+
+def entry_namespace(entry) -> str | None:
+    """The namespace a /diagnostics status (records.StatusEntry) says it comes from, None if it
+    names none (not a HAIL node, or one from before namespaces)."""
+    for k, v in entry.values:
+        if k == NAMESPACE_KEY:
+            return v
+    return None
+
+
+def from_namespace(entry, namespace: str) -> bool:
+    """Is this /diagnostics status from a node of ``namespace``? One that names no namespace counts
+    as local (a bag recorded before namespaces, a single rig)."""
+    return entry_namespace(entry) in (None, namespace)
 
 
 def dds_type_name(msg_type: str) -> str:
@@ -211,7 +292,13 @@ def dds_type_name(msg_type: str) -> str:
 
 
 def markdown() -> str:
-    lines = ['| topic | type | publisher | rate | QoS | meaning |', '|---|---|---|---|---|---|']
+    lines = [f'Names are relative to the trial namespace (default `{DEFAULT_NAMESPACE}`, `hail trial '
+             '--namespace NS`, `--ros-args -r __ns:=NS`), except the global '
+             + ', '.join(f'`{t.name}`' for t in TOPICS.values() if t.is_global)
+             + f' (one per domain, as ROS has them; a HAIL status on /diagnostics carries its node\'s '
+             f'namespace as the value `{NAMESPACE_KEY}`). Each node\'s own services (parameters, the '
+             f'bridge\'s lifecycle) are `<namespace>/<node>/...`, e.g. `{resolve_name(BRIDGE_GET_STATE)}`.',
+             '', '| topic | type | publisher | rate | QoS | meaning |', '|---|---|---|---|---|---|']
     for t in TOPICS.values():
         q = ('reliable' if t.qos.reliable else 'best effort') + (
             ', transient local' if t.qos.transient_local else '') + f', depth {t.qos.depth}'

@@ -3,8 +3,10 @@
     hail-echo                       # every contract topic
     hail-echo pack_feedback events  # by contract key or ROS name
     hail-echo --count 10 drive_state
+    hail-echo sim_pack_state --ros-args -r __ns:=/rig2   # another trial namespace (default /hail)
 
-Each line: {"topic": "/hail/...", "record": {...}} with the plain record (SI units, + = discharge).
+Each line: {"topic": "/hail/...", "record": {...}} with the fully qualified topic name and the plain
+record (SI units, + = discharge).
 """
 
 from __future__ import annotations
@@ -13,11 +15,13 @@ import argparse
 import json
 import sys
 
-from .contract import TOPICS
+from .contract import DEFAULT_NAMESPACE, TOPICS
 
 
-def _resolve(names: list[str]) -> list[str]:
+def _resolve(names: list[str], namespace: str = DEFAULT_NAMESPACE) -> list[str]:
+    """Contract keys of ``names``: keys, contract names or fully qualified names in ``namespace``."""
     by_name = {t.name: k for k, t in TOPICS.items()}
+    by_name.update({t.full_name(namespace): k for k, t in TOPICS.items()})
     keys = []
     for n in names or list(TOPICS):
         if n in TOPICS:
@@ -43,20 +47,28 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         raise
     from .records import record_to_dict
-    node = rclpy.create_node('hail_echo')
+    node = rclpy.create_node('hail_echo', namespace=DEFAULT_NAMESPACE)  # -r __ns:=NS moves it
     received = 0
+    try:
+        keys = _resolve(args.topics, node.get_namespace())
+    except SystemExit:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        raise
 
     def make_cb(key):
+        name = node.resolve_topic_name(TOPICS[key].name)
+
         def cb(record):
             nonlocal received
             received += 1
-            sys.stdout.write(json.dumps({'topic': TOPICS[key].name, 'record': record_to_dict(record)}) + '\n')
+            sys.stdout.write(json.dumps({'topic': name, 'record': record_to_dict(record)}) + '\n')
             sys.stdout.flush()
             if args.count and received >= args.count:
                 rclpy.try_shutdown()
         return cb
 
-    subs = [create_record_subscription(node, k, make_cb(k)) for k in _resolve(args.topics)]
+    subs = [create_record_subscription(node, k, make_cb(k)) for k in keys]
     try:
         rclpy.spin(node)
     except shutdown_exceptions():

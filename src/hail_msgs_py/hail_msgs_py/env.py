@@ -95,3 +95,72 @@ class DomainLease:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def check_domain_id(domain_id: int) -> int:
+    """``domain_id`` if it is a usable ROS domain (0..MAX_DOMAIN_ID), else ValueError."""
+    if isinstance(domain_id, bool) or not isinstance(domain_id, int) or not 0 <= domain_id <= MAX_DOMAIN_ID:
+        raise ValueError(f'ROS domain {domain_id!r} is out of range 0..{MAX_DOMAIN_ID} (ids above '
+                         f'{MAX_DOMAIN_ID} collide with the ephemeral ports on Linux)')
+    return domain_id
+
+
+def _try_lock(path: str) -> int | None:
+    fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
+class TrialLease:
+    """The ROS domain and namespace of one trial, held (flock'ed files) for the whole run.
+
+    ``domain_id=None``: a free domain in 1..MAX_DOMAIN_ID (one no other HAIL run or test session on
+    this machine holds, as DomainLease). A given ``domain_id`` is used whether or not another run
+    holds it (two rigs may share a domain in two namespaces); it is held too where free, so an
+    automatic lease passes it by. Either way the pair (domain, namespace) is exclusive: a second
+    trial in the same domain and namespace on this machine would talk to the first one's nodes, so
+    it is refused (RuntimeError). The locks die with the process.
+    """
+
+    def __init__(self, namespace: str, domain_id: int | None = None, lock_dir: str | os.PathLike = '/tmp'):
+        self.namespace = namespace
+        self.leased = domain_id is None  # chosen here, not by the user
+        self._fds: list[int] = []
+        tag = namespace.strip('/').replace('/', '.') or '.'
+        if domain_id is not None:
+            check_domain_id(domain_id)
+            candidates = [domain_id]
+        else:
+            candidates = list(range(1, MAX_DOMAIN_ID + 1))
+        for d in candidates:
+            dom = _try_lock(os.path.join(lock_dir, f'hail-ros-domain-{d}.lock'))
+            if dom is None and self.leased:
+                continue  # another run's or test session's domain
+            ns = _try_lock(os.path.join(lock_dir, f'hail-ros-domain-{d}-ns-{tag}.lock'))
+            if ns is None:
+                if dom is not None:
+                    os.close(dom)
+                if self.leased:
+                    continue
+                raise RuntimeError(f'another HAIL trial on this machine runs in ROS domain {d} under '
+                                   f'namespace {namespace}: choose another --namespace or --domain')
+            self.domain_id = d
+            self.shared = dom is None  # the domain is also another run's (given with --domain)
+            self._fds = [fd for fd in (dom, ns) if fd is not None]
+            return
+        raise RuntimeError(f'no free ROS_DOMAIN_ID in 1..{MAX_DOMAIN_ID}: too many HAIL runs at once')
+
+    def release(self) -> None:
+        for fd in self._fds:
+            os.close(fd)
+        self._fds = []
+
+    def __enter__(self) -> 'TrialLease':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()

@@ -20,9 +20,11 @@ import os
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from .configio import ConfigError, validate
+from .contract import DEFAULT_NAMESPACE, validate_namespace
+from .env import MAX_DOMAIN_ID
 
 SCHEMA_VERSION = 1
 MANIFEST_FILE = 'manifest.json'
@@ -103,6 +105,23 @@ class ResolvedConfigs(_Strict):
     cell: dict
 
 
+class RosSpec(_Strict):
+    """Where on the ROS graph the run's nodes are: `hail trial` starts every node in ``namespace``
+    (``--ros-args -r __ns:=<namespace>``) with ``ROS_DOMAIN_ID=<domain_id>``; the report finds the
+    bag's topics under the namespace, `hail monitor --domain --namespace` finds the nodes."""
+
+    namespace: str = Field(DEFAULT_NAMESPACE, description='the trial namespace: every relative contract name '
+                           'resolves in it (/clock and /diagnostics are global)')
+    domain_id: int | None = Field(None, ge=0, le=MAX_DOMAIN_ID, description='ROS_DOMAIN_ID of the run (None: '
+                                  'not chosen, whatever ROS_DOMAIN_ID the nodes are started with)')
+    domain_leased: bool = Field(False, description='`hail trial` leased the domain (no --domain given)')
+
+    @field_validator('namespace')
+    @classmethod
+    def _valid_namespace(cls, v: str) -> str:
+        return validate_namespace(v)
+
+
 class RunManifest(_Strict):
     schema_version: int = SCHEMA_VERSION
     run_id: str
@@ -117,6 +136,7 @@ class RunManifest(_Strict):
     actions: dict[str, str] = Field(description='what each limit does when it fires')
     software: dict[str, str]
     resolved: ResolvedConfigs
+    ros: RosSpec = Field(default_factory=RosSpec, description='namespace and domain of the run')
 
     @model_validator(mode='after')
     def _hail_has_bench(self):

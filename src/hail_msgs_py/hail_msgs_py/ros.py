@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 from .env import apply_ros_defaults
-from .contract import QosSpec, TopicSpec, TOPICS
+from .contract import NAMESPACE_KEY, QosSpec, TopicSpec, TOPICS
 from . import convert
 
 
@@ -27,15 +27,24 @@ def _spec(topic: str | TopicSpec) -> TopicSpec:
 
 
 class RecordPublisher:
-    """Publishes records on a contract topic (conversion to the message inside)."""
+    """Publishes records on a contract topic (conversion to the message inside). A relative
+    contract name resolves in the node's namespace; ``topic_name`` is the fully qualified one.
+
+    On /diagnostics every status gets the value ``namespace`` (contract.NAMESPACE_KEY), the
+    node's namespace, unless it has one: rigs sharing a domain share /diagnostics, and each
+    reader keeps its own rig's statuses by it."""
 
     def __init__(self, node, topic: str | TopicSpec):
         self.spec = _spec(topic)
         self.publisher = node.create_publisher(
             convert.message_class(self.spec), self.spec.name, qos_profile(self.spec.qos))
+        self.topic_name = self.publisher.topic_name
         self.count = 0  # messages published: the report compares them with the bag's
+        self._tag = ((NAMESPACE_KEY, node.get_namespace()),) if self.spec.key == 'diagnostics' else None
 
     def publish(self, record) -> None:
+        if self._tag is not None:
+            record = _tagged(record, self._tag)
         self.publisher.publish(convert.to_msg(self.spec, record))
         self.count += 1
 
@@ -43,9 +52,17 @@ class RecordPublisher:
         return self.publisher.get_subscription_count()
 
 
+def _tagged(report, tag):
+    from dataclasses import replace
+    return replace(report, entries=tuple(
+        e if any(k == NAMESPACE_KEY for k, _ in e.values) else replace(e, values=tuple(e.values) + tag)
+        for e in report.entries))
+
+
 def create_record_subscription(node, topic: str | TopicSpec, callback: Callable, qos=None, **kwargs):
     """Subscribes to a contract topic; `callback` receives the decoded record. `qos` (a QoSProfile)
-    overrides the contract's, e.g. best effort for a monitor that must not slow the writers."""
+    overrides the contract's, e.g. best effort for a monitor that must not slow the writers. A
+    relative contract name resolves in the node's namespace."""
     spec = _spec(topic)
     return node.create_subscription(
         convert.message_class(spec), spec.name, lambda msg: callback(convert.from_msg(spec, msg)),
@@ -88,7 +105,7 @@ def declare_parameters(node, params: Sequence[Param]) -> dict[str, Any]:
     return out
 
 
-def init(args=None, context=None):
+def init(args=None, context=None, domain_id: int | None = None):
     """rclpy.init after the safe environment defaults: every participant of this process is made
     after them (the only way HAIL code makes a context).
 
@@ -96,16 +113,30 @@ def init(args=None, context=None):
     shuts the context down, so spin() returns or raises KeyboardInterrupt /
     ExternalShutdownException; nodes catch those (`SHUTDOWN_EXCEPTIONS`) and take their clean
     exit path. A given `context` (a helper inside a program with its own signal handling, e.g.
-    the trial runner) gets no handlers.
+    the trial runner) gets no handlers. `domain_id`: this context's ROS domain (None: the
+    environment's ROS_DOMAIN_ID, else 0).
     """
     apply_ros_defaults()
     import rclpy
     from rclpy.signals import SignalHandlerOptions
     if context is None:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
+        rclpy.init(args=args, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.ALL)
     else:
-        rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=args, context=context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
     return rclpy
+
+
+def check_namespace(node, manifest) -> None:
+    """Warns when ``node`` runs in another namespace than its run manifest's (``ros.namespace``,
+    where `hail trial` starts the nodes): started by hand without the same ``-r __ns:=``, it
+    would not find the rest of its trial."""
+    want = manifest.ros.namespace
+    got = node.get_namespace()
+    if got != want:
+        node.get_logger().warning(
+            f'this node runs in namespace {got}, its run manifest in {want}: the other nodes of the '
+            f'run are found only in the same namespace (--ros-args -r __ns:={want})')
 
 
 def shutdown_exceptions() -> tuple[type[BaseException], ...]:

@@ -66,7 +66,7 @@ class Driver:
         self.sim.snapshot('periodic')
 
     async def request_snapshot(self) -> tuple[bool, str]:
-        """/hail/sim/snapshot (a snapshot directory is configured): (success, path or why not)."""
+        """sim/snapshot (a snapshot directory is configured): (success, path or why not)."""
         return True, self.sim.snapshot('request')
 
     def before_pause(self) -> None:
@@ -212,10 +212,10 @@ class RealtimeDriver(Driver):
 class LockstepDriver(Driver):
     """Lockstep HAIL: the next period runs on the bridge's reply to the last demand.
 
-    Against a bridge that offers /hail/bridge/state (the emulated bench) every snapshot is taken
+    Against a bridge that offers bridge/state (the emulated bench) every snapshot is taken
     at a period boundary and holds the bridge's state ("coupled"); one asked for while paused also
     holds the reply held for the pending demand. With recorder_lead_periods > 0 the run stays at
-    most that many periods ahead of the recorder's /hail/recorder/progress (demands deferred), and a
+    most that many periods ahead of the recorder's recorder/progress (demands deferred), and a
     snapshot waits until the bag holds its period. While paused a 0 A keep-alive for the pending
     demand goes out every PAUSED_TICK_S (the bridge's command watchdog stays fed; its replies are
     not used). No reply within reply_timeout_s ends the run ("bridge lost").
@@ -259,13 +259,13 @@ class LockstepDriver(Driver):
                 self.sim.finish(f'start: {e}', failed=True)
 
     def _decide_coupling(self, executor) -> None:
-        """Does the bridge keep state that a snapshot must hold (it offers /hail/bridge/state)?
+        """Does the bridge keep state that a snapshot must hold (it offers bridge/state)?
         A resumed run must agree with the snapshot it resumes from."""
         sim = self.sim
         required = sim.p['bridge_state'] == 'required' or sim.resume_bridge is not None
         wait = sim.p['start_timeout_s'] if required else 1.0
         offered = self.bridge_cli.wait_for_service(timeout_sec=wait)
-        name = contract.SERVICES['bridge_state'].name
+        name = sim.node.resolve_service_name(contract.SERVICES['bridge_state'].name)
         if required and not offered:
             raise RuntimeError(f'bridge_state: the bridge offers no {name} within {wait:g} s'
                                + (f' and {sim.resumed_from} holds a bridge state' if sim.resume_bridge
@@ -304,7 +304,7 @@ class LockstepDriver(Driver):
                     raise RuntimeError(f'the bridge cannot give its state: {resp.message}')
                 return json.loads(resp.message)
             self.bridge_cli.remove_pending_request(fut)
-        raise TimeoutError(f'no reply from {contract.SERVICES["bridge_state"].name} within {timeout} s')
+        raise TimeoutError(f'no reply from {self.bridge_cli.service_name} within {timeout} s')
 
     def run(self, executor) -> None:
         self.sim.node.create_timer(0.05, self._watch)

@@ -16,11 +16,12 @@ plant's pack runs alongside as the twin). Timing (one driver each, hail_sim.sim_
   deterministic, /clock published, a reply timeout ends the run ("bridge lost");
 - `realtime`: absolute deadlines on a dedicated thread with the best scheduling the host grants;
   a late reply holds the last voltage (a missed exchange); overrun policy continue/hold/trip.
-Services /hail/sim/snapshot, /hail/sim/pause, /hail/sim/stop. While paused the plant stands still,
+Services sim/snapshot, sim/pause, sim/stop (names relative to the node's namespace, /hail unless
+`-r __ns:=NS`, as every topic but /clock and /diagnostics). While paused the plant stands still,
 the demand is 0 A (lockstep: a 0 A keep-alive for the pending period every PAUSED_TICK_S, so the
 bridge's command watchdog stays fed; its replies are not used) and the telemetry is repeated every
 PAUSED_TICK_S wall seconds, so a live view and the supervisor's silence checks still see the node.
-In lockstep HAIL against a bridge that offers /hail/bridge/state (the emulated bench), every
+In lockstep HAIL against a bridge that offers bridge/state (the emulated bench), every
 snapshot is taken at a period boundary (the bridge has answered demand j and waits for j+1) and
 holds the bridge's complete state, the emulator's included, next to the plant arrays; a snapshot
 that cannot get it ends the run (no partial snapshot); one asked for while paused also holds the
@@ -47,7 +48,8 @@ from pathlib import Path
 
 from hail_msgs_py import contract
 from hail_msgs_py import records as r
-from hail_msgs_py.ros import Param, RecordPublisher, create_record_subscription, declare_parameters, run_node
+from hail_msgs_py.ros import (Param, RecordPublisher, check_namespace, create_record_subscription,
+                              declare_parameters, run_node)
 
 from .sim_loop import FINISH_BRIDGE, FINISH_ERROR, SimLoop
 
@@ -67,17 +69,17 @@ PARAMS = [
     Param('grace_s', 1.0, 'realtime: start-up grace period, wall time', 's', min=0.0),
     Param('realtime_priority', 80, 'realtime: SCHED_FIFO priority to ask for, 0 = do not ask', min=0, max=99),
     Param('realtime_cpu', -1, 'realtime: CPU to pin the deadline thread to, -1 = no pinning', min=-1),
-    Param('min_state_subscribers', 0, 'start only when /hail/sim/pack_state has this many reliable '
+    Param('min_state_subscribers', 0, 'start only when sim/pack_state has this many reliable '
           'readers (recorder, supervisor...)', min=0),
     Param('min_demand_subscribers', 1, 'hail: start only when the demand topic has this many readers '
           '(1: the bridge; 2 with a recorder)', min=0),
     Param('start_timeout_s', 60.0, 'wall time to wait for those readers (and the bridge state service) '
           'before giving up', 's', min=0.0),
     Param('recorder_lead_periods', 0, "lockstep HAIL: run at most this many periods ahead of the "
-          "recorder's /hail/recorder/progress, 0 = do not wait for it (hail trial: 2000)", 'periods', min=0),
+          "recorder's recorder/progress, 0 = do not wait for it (hail trial: 2000)", 'periods', min=0),
     Param('recorder_timeout_s', 10.0, 'lockstep HAIL: wall time the sim waits for the recorder before '
           'the run fails', 's', min=1e-3),
-    Param('bridge_state', 'auto', 'lockstep HAIL: snapshots hold the bridge state (/hail/bridge/state): '
+    Param('bridge_state', 'auto', 'lockstep HAIL: snapshots hold the bridge state (bridge/state): '
           'auto (when the bridge offers it) | required | none'),
 ]
 
@@ -103,7 +105,7 @@ class SimNode:
         from .sim_drivers import driver_class
 
         self.rclpy = rclpy
-        self.node = node = Node(contract.SIM_NODE)
+        self.node = node = Node(contract.SIM_NODE, namespace=contract.DEFAULT_NAMESPACE)
         self.p = p = declare_parameters(node, PARAMS)
         if not p['manifest']:
             raise ValueError('parameter manifest is required (the run manifest: the trial, mode, timing, '
@@ -113,6 +115,7 @@ class SimNode:
                              f'not {p["bridge_state"]!r}')
         self.result_file = self._result_path(p['result_file'])
         self.manifest = m = load_manifest(p['manifest'])
+        check_namespace(node, m)
         self.timing_spec = t = m.timing
         self.mode, self.timing = t.mode, t.timing
         self.hail = self.mode == 'hail'
@@ -133,6 +136,7 @@ class SimNode:
         self.pub = {
             k: RecordPublisher(node, k) for k in ('sim_pack_state', 'drive_state', 'clock', 'diagnostics')
         }
+        self.feedback_topic = node.resolve_topic_name(contract.TOPICS['pack_feedback'].name)
         if self.hail:
             self.pub['twin_pack_state'] = RecordPublisher(node, 'twin_pack_state')
             self.pub['pack_current_demand'] = RecordPublisher(node, 'pack_current_demand')
@@ -212,7 +216,7 @@ class SimNode:
         started before the trial does not stand in for the recorder."""
         from rclpy.qos import ReliabilityPolicy
         pub = self.pub[key]
-        infos = self.node.get_subscriptions_info_by_topic(pub.spec.name)
+        infos = self.node.get_subscriptions_info_by_topic(pub.topic_name)
         reliable = sum(1 for i in infos if i.qos_profile.reliability == ReliabilityPolicy.RELIABLE)
         return min(reliable, pub.subscription_count())
 
@@ -231,7 +235,7 @@ class SimNode:
         return True
 
     def _bridges(self) -> int:
-        return self.node.count_publishers(contract.TOPICS['pack_feedback'].name)
+        return self.node.count_publishers(self.feedback_topic)
 
     def _wait_for_readers(self, executor) -> None:
         deadline = time.monotonic() + self.p['start_timeout_s']
@@ -241,7 +245,7 @@ class SimNode:
                                    f"(need {self.p['min_state_subscribers']} on pack_state"
                                    + (f", {self.p['min_demand_subscribers']} on the demand and one "
                                       f"bridge, {self._bridges()} publish "
-                                      f"{contract.TOPICS['pack_feedback'].name}" if self.hail else '')
+                                      f"{self.feedback_topic}" if self.hail else '')
                                    + ')')
             executor.spin_once(timeout_sec=0.02)
 
@@ -333,7 +337,7 @@ class SimNode:
             'last_snapshot': self.last_snapshot,
             'resumed_from': self.resumed_from,
             # per topic, this process only (a restarted sim counts from its restart)
-            'published': {p.spec.name: p.count for k, p in self.pub.items() if k != 'diagnostics'},
+            'published': {p.topic_name: p.count for k, p in self.pub.items() if k != 'diagnostics'},
         }
         result.update(self.driver.result_extra())
         self._write_result(result)
@@ -385,7 +389,7 @@ class SimNode:
     def publish_diagnostics(self) -> None:
         bridges = self._bridges() if self.hail and self.started and not self.done.is_set() else 0
         if bridges > 1:
-            self.finish(f"{bridges} bridges answer on {contract.TOPICS['pack_feedback'].name}: "
+            self.finish(f"{bridges} bridges answer on {self.feedback_topic}: "
                         f'each would drive its own load with every demand', failed=True)
         self.pub['diagnostics'].publish(r.DiagnosticsReport(self.loop.stamp_ns, (self._loop_status(),)))
 

@@ -1,10 +1,11 @@
 """hail: run trials and build reports.
 
     hail trial <trial.yaml|name> [--bench emulated|none|<bench>] [--timing lockstep|realtime] [--out DIR]
+               [--domain N] [--namespace NS]
     hail manifest <trial.yaml|name> [same options] [--out manifest.json]
     hail report <run dir>
-    hail monitor [--format live|json] [--exit-on-end]
-    hail command pause|resume|snapshot|safe-stop
+    hail monitor [--format live|json] [--exit-on-end] [--domain N] [--namespace NS]
+    hail command pause|resume|snapshot|safe-stop [--domain N] [--namespace NS]
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+
+from hail_msgs_py.contract import DEFAULT_NAMESPACE
 
 
 def main(argv=None) -> int:
@@ -64,6 +67,12 @@ def _run_arguments(t) -> None:
     t.add_argument('--snapshot-period', type=float, default=0.0, help='sim seconds between snapshots')
     t.add_argument('--overrun-policy', choices=['continue', 'hold', 'trip'], default='trip',
                    help='realtime: what a late tick does (default trip: the trial fails)')
+    t.add_argument('--namespace', default=DEFAULT_NAMESPACE,
+                   help=f'ROS namespace of every node, topic and service (default {DEFAULT_NAMESPACE}; '
+                   '/clock and /diagnostics stay global)')
+    t.add_argument('--domain', type=int, default=None, metavar='N',
+                   help='ROS_DOMAIN_ID 0..101 (default: trial: lease a free one, held for the run; '
+                   'manifest: none recorded)')
 
 
 def _write_manifest(args) -> int:
@@ -74,7 +83,8 @@ def _write_manifest(args) -> int:
         m = resolve_run(args.trial, bench=args.bench, timing=args.timing or '', fidelity=args.fidelity,
                         duration_s=args.duration, imperfections=args.imperfections, latency_s=args.latency,
                         seed=args.seed, snapshot_period_s=args.snapshot_period,
-                        overrun_policy=args.overrun_policy)
+                        overrun_policy=args.overrun_policy, namespace=args.namespace,
+                        domain_id=args.domain)
     except (ValueError, FileNotFoundError) as e:  # ConfigError is a ValueError: named, nothing written
         print(f'hail manifest: {e}', file=sys.stderr)
         return 2

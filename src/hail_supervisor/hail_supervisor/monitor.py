@@ -2,7 +2,7 @@
 
 MonitorModel keeps the latest of everything a trial publishes at telemetry rate or slower (pack
 states of the sim, twin, test pack and logger, drive state, test-pack temperature, /diagnostics
-of every node, the supervisor's events) and turns it into one plain dict, `view()`, which the
+of every node of its namespace, the supervisor's events) and turns it into one plain dict, `view()`, which the
 terminal view (rich) and the JSON-lines output both render. Loop topics (1 kHz) are not
 watched: a monitor, possibly on another machine, must not load the trial.
 """
@@ -41,6 +41,9 @@ class MonitorModel:
     clock: callable = time.monotonic
     events_kept: int = 50
     started_at: float = field(default=0.0)
+    # the trial's namespace: /diagnostics is global, and a status from another rig of the domain
+    # (it names its namespace, contract.NAMESPACE_KEY) is not shown
+    namespace: str = contract.DEFAULT_NAMESPACE
     packs: dict = field(default_factory=dict)  # source -> (PackState, received)
     drive: tuple | None = None  # (DriveState, received)
     temperature: tuple | None = None  # (TemperatureReading, received)
@@ -77,7 +80,8 @@ class MonitorModel:
     def on_diagnostics(self, rep: r.DiagnosticsReport) -> None:
         now = self.clock()
         for e in rep.entries:
-            self.diagnostics[e.name] = (e, e.name.split(':')[0], now)
+            if contract.from_namespace(e, self.namespace):
+                self.diagnostics[e.name] = (e, e.name.split(':')[0], now)
 
     def on_events(self, rep: r.DiagnosticsReport) -> None:
         for e in rep.entries:
@@ -201,7 +205,7 @@ def _f(x, fmt: str) -> str:
     return '-' if x is None else format(x, fmt)
 
 
-def render(view: dict, domain: str = '', keys: bool = False):
+def render(view: dict, domain: str = '', keys: bool = False, namespace: str = ''):
     """A rich renderable of one view (a fixed layout, so a live refresh does not flicker)."""
     from rich.console import Group
     from rich.table import Table
@@ -211,6 +215,8 @@ def render(view: dict, domain: str = '', keys: bool = False):
     head.append('HAIL monitor', style='bold')
     if domain:
         head.append(f'  domain {domain}')
+    if namespace:
+        head.append(f'  namespace {namespace}')
     head.append(f'  trial {view["trial"] or "-"}  {view["mode"] or "-"}/{view["timing_mode"] or "-"}  ')
     head.append(view['state'].upper(), style=STATE_STYLE.get(view['state'], 'bold'))
     sim = Text(f'sim {_hms(view["sim_time_s"])} / {_hms(view["duration_s"])}')

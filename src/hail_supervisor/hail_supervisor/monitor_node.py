@@ -1,17 +1,20 @@
 """`hail monitor` and `hail command`: watch and operate a running trial over DDS.
 
-    hail monitor [--format live|json] [--rate HZ] [--duration S] [--exit-on-end]
-    hail command pause|resume|snapshot|safe-stop [--timeout S]
+    hail monitor [--format live|json] [--rate HZ] [--duration S] [--exit-on-end] [--domain N] [--namespace NS]
+    hail command pause|resume|snapshot|safe-stop [--timeout S] [--domain N] [--namespace NS]
 
-The monitor is an ordinary ROS node (one per process, its name made unique by the PID) that
-subscribes to the trial's telemetry, /diagnostics and the supervisor's events (transient local,
+The monitor is an ordinary ROS node (one per process, its name made unique by the PID) in the
+trial's namespace (`--namespace`, default /hail) and domain (`--domain`, default ROS_DOMAIN_ID or
+0; `hail trial` prints both at its start) that
+subscribes to the trial's telemetry, /diagnostics (its namespace's statuses only: the topic is
+global, shared by every rig of the domain) and the supervisor's events (transient local,
 so a monitor started mid-trial gets the history). Telemetry is read best-effort: a monitor on a
 slow link must never hold up the trial's writers. It works from any process or machine on the
 DDS domain (see docs/remote.md for machines other than this one). `--format live` (the default on
 a terminal) redraws one fixed layout in place, keys p/r/s/X send operator commands; `--format
 json` (the default otherwise) prints the same view as one JSON object per refresh.
 
-Operator commands go to the supervisor (/hail/supervisor/pause, /snapshot, /safe_stop), which
+Operator commands go to the supervisor (<ns>/supervisor/pause, /snapshot, /safe_stop), which
 checks them against the trial's state, forwards them to the sim and records the request and the
 sim's confirmation as events in the bag. The reply printed is the node's confirmation.
 """
@@ -43,9 +46,10 @@ EXIT_OK, EXIT_REFUSED, EXIT_NO_SUPERVISOR = 0, 1, 2
 class OperatorClient:
     """Blocking operator commands; needs an executor spinning the node on another thread."""
 
-    def __init__(self, node):
+    def __init__(self, node, domain: int | None = None):
         from std_srvs.srv import SetBool, Trigger
         self.node = node
+        self.domain = domain_of(domain)
         self.types = {'operator_pause': SetBool, 'operator_snapshot': Trigger, 'safe_stop': Trigger}
         self.clients = {k: node.create_client(t, contract.SERVICES[k].name) for k, t in self.types.items()}
 
@@ -55,8 +59,9 @@ class OperatorClient:
         cli = self.clients[key]
         t0 = time.monotonic()
         if not cli.wait_for_service(timeout_sec=timeout_s):
-            return None, f'no supervisor offers {contract.SERVICES[key].name} (is a trial running on ' \
-                         f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")}?)', time.monotonic() - t0
+            return None, f'no supervisor offers {cli.service_name} (is a trial running in ROS domain ' \
+                         f'{self.domain}, namespace {self.node.get_namespace()}? `hail trial` prints ' \
+                         'both: --domain N --namespace NS)', time.monotonic() - t0
         req = self.types[key].Request()
         if data is not None:
             req.data = data
@@ -65,7 +70,7 @@ class OperatorClient:
         fut.add_done_callback(lambda _f: done.set())
         if not done.wait(timeout_s):
             cli.remove_pending_request(fut)
-            msg = f'{contract.SERVICES[key].name}: no reply within {timeout_s:g} s'
+            msg = f'{cli.service_name}: no reply within {timeout_s:g} s'
             return None, msg, time.monotonic() - t0
         res = fut.result()
         return bool(res.success), res.message, time.monotonic() - t0
@@ -74,11 +79,12 @@ class OperatorClient:
 class BackgroundNode:
     """A node spun by a background executor thread (so the main thread can draw or wait)."""
 
-    def __init__(self, name: str):
+    def __init__(self, name: str, namespace: str = contract.DEFAULT_NAMESPACE, domain: int | None = None):
         from hail_msgs_py.ros import init
-        self.rclpy = init([sys.argv[0]])
+        self.rclpy = init([sys.argv[0]], domain_id=domain)
         from rclpy.executors import MultiThreadedExecutor
-        self.node = self.rclpy.create_node(f'{name}_{os.getpid()}')
+        # in the trial's namespace: the contract's relative names resolve there
+        self.node = self.rclpy.create_node(f'{name}_{os.getpid()}', namespace=namespace)
         self.executor = MultiThreadedExecutor(num_threads=2)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -151,15 +157,36 @@ class _Keys:
         termios.tcsetattr(self.fd, termios.TCSADRAIN, self.saved)
 
 
+def domain_of(domain: int | None) -> int:
+    """The domain a node of this process joins: ``domain``, else ROS_DOMAIN_ID, else 0."""
+    if domain is not None:
+        return domain
+    value = os.environ.get('ROS_DOMAIN_ID', '').strip()
+    return int(value) if value.isdigit() else 0
+
+
+def _graph_options(args) -> tuple[str, int | None]:
+    """--namespace and --domain, checked (SystemExit naming the problem, before any DDS)."""
+    from hail_msgs_py.contract import validate_namespace
+    from hail_msgs_py.env import check_domain_id
+    try:
+        ns = validate_namespace(args.namespace)
+        domain = None if args.domain is None else check_domain_id(args.domain)
+    except ValueError as e:
+        raise SystemExit(f'hail {args.cmd}: {e}') from None
+    return ns, domain
+
+
 def run_monitor(args, t0: float) -> int:
     fmt = args.format or ('live' if sys.stdout.isatty() else 'json')
-    model = MonitorModel(started_at=t0)
+    namespace, dom = _graph_options(args)
+    model = MonitorModel(started_at=t0, namespace=namespace)
     lock = threading.Lock()
-    graph = BackgroundNode('hail_monitor')
+    graph = BackgroundNode('hail_monitor', namespace, dom)
     subscribe_model(graph.node, model, lock)
-    operator = OperatorClient(graph.node)
+    operator = OperatorClient(graph.node, dom)
     graph.start()
-    domain = os.environ.get('ROS_DOMAIN_ID', '0')
+    domain = str(domain_of(dom))
     period = 1.0 / args.rate
     end = t0 + args.duration if args.duration else None
     ended_at = None
@@ -204,7 +231,8 @@ def run_monitor(args, t0: float) -> int:
                             view = model.view()
                         if confirm:
                             view['alarms'].insert(0, 'safe stop: press y to confirm, any other key cancels')
-                        live.update(render(view, domain, keys=keys is not None), refresh=True)
+                        live.update(render(view, domain, keys=keys is not None, namespace=namespace),
+                                    refresh=True)
                         k = keys.get(period) if keys else (time.sleep(period) or '')
                         if confirm:
                             confirm = False
@@ -227,9 +255,10 @@ def run_monitor(args, t0: float) -> int:
 
 
 def run_command(args) -> int:
-    graph = BackgroundNode('hail_command').start()
+    namespace, dom = _graph_options(args)
+    graph = BackgroundNode('hail_command', namespace, dom).start()
     try:
-        ok, msg, dt = OperatorClient(graph.node).call(args.command, args.timeout)
+        ok, msg, dt = OperatorClient(graph.node, dom).call(args.command, args.timeout)
     finally:
         graph.close()
     outcome = 'ok' if ok else 'refused' if ok is False else 'no reply'
@@ -238,8 +267,16 @@ def run_command(args) -> int:
     return EXIT_OK if ok else (EXIT_REFUSED if ok is False else EXIT_NO_SUPERVISOR)
 
 
+def _graph_arguments(p) -> None:
+    p.add_argument('--domain', type=int, default=None, metavar='N',
+                   help="the trial's ROS_DOMAIN_ID (default: ROS_DOMAIN_ID, else 0; hail trial prints it)")
+    p.add_argument('--namespace', default=contract.DEFAULT_NAMESPACE,
+                   help=f"the trial's namespace (default {contract.DEFAULT_NAMESPACE})")
+
+
 def add_arguments(sub) -> None:
     m = sub.add_parser('monitor', help='live view of a running trial (any machine on the DDS domain)')
+    _graph_arguments(m)
     m.add_argument('--format', choices=['live', 'json'], help='default: live on a terminal, else json')
     m.add_argument('--rate', type=float, default=4.0, help='refreshes per second (default 4)')
     m.add_argument('--duration', type=float, default=0.0, help='exit after S wall seconds (0 = run on)')
@@ -248,6 +285,7 @@ def add_arguments(sub) -> None:
     c.add_argument('command', choices=list(COMMANDS))
     c.add_argument('--timeout', type=float, default=5.0, help='seconds to wait for the node (default 5)')
     c.add_argument('--json', action='store_true', help='print the reply as JSON')
+    _graph_arguments(c)
 
 
 def main(argv=None) -> int:

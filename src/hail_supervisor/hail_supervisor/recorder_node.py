@@ -7,11 +7,16 @@ Subscribes with the contract's QoS (raw CDR; only the pack state's stamp is deco
 contract topic (or the keys in `topics`), stamps each message with the node clock (sim time under
 use_sim_time), and writes segments that close every `segment_s` seconds (see bag.py): a kill
 loses at most the open segment. Counts per topic go to /diagnostics once a second, and the
-newest recorded pack-state stamp to /hail/recorder/progress every 20 ms (a lockstep sim waits for
+newest recorded pack-state stamp to recorder/progress every 20 ms (a lockstep sim waits for
 it rather than outrun a starved recorder). The run manifest goes into the bag's metadata
 (`hail.manifest`), so a bag carries its own description. It is ready once its first diagnostics
-status (`hail_recorder: bag`, state recording) is out. The /hail/recorder/close service (the last step of
+status (`hail_recorder: bag`, state recording) is out. The recorder/close service (the last step of
 the supervisor's shutdown sequence) closes the bag and ends the process, as SIGINT/SIGTERM do.
+
+It records its own namespace's topics (/hail, or `-r __ns:=NS`) and the global /diagnostics and
+/clock, under their fully qualified names (`/rig2/sim/pack_state`); the namespace goes into the
+bag's metadata too (`hail.namespace`), for the report. In a domain shared with another rig the
+global two carry both rigs' messages: a HAIL status names its namespace (contract.NAMESPACE_KEY).
 """
 
 from __future__ import annotations
@@ -26,8 +31,8 @@ from hail_hw_bridge.cdr import decode_battery_loop
 from hail_msgs_py import contract, convert
 from hail_msgs_py import records as r
 from hail_msgs_py.manifest import load_manifest
-from hail_msgs_py.ros import (Param, RecordPublisher, declare_parameters, init, parse_node_args, qos_profile,
-                              shutdown_exceptions)
+from hail_msgs_py.ros import (Param, RecordPublisher, check_namespace, declare_parameters, init,
+                              parse_node_args, qos_profile, shutdown_exceptions)
 
 from .bag import SegmentedBagWriter
 
@@ -67,7 +72,7 @@ def main(argv=None) -> int:
     rclpy = init(full)
     from rclpy.node import Node
 
-    node = Node(contract.RECORDER_NODE)
+    node = Node(contract.RECORDER_NODE, namespace=contract.DEFAULT_NAMESPACE)
     p = declare_parameters(node, PARAMETERS)
     bag_path, segment_s, keys = p['bag_path'], p['segment_s'], list(p['topics'])
     log = node.get_logger()
@@ -78,10 +83,14 @@ def main(argv=None) -> int:
         unknown = [k for k in keys if k not in contract.TOPICS]
         if unknown:
             raise ValueError(f'unknown topic keys in parameter topics: {unknown}')
+        names = {k: node.resolve_topic_name(contract.TOPICS[k].name) for k in keys}  # fully qualified
         custom = {'hail.software_version': software_version(),
-                  'hail.recorded_topics': ','.join(contract.TOPICS[k].name for k in keys)}
+                  'hail.namespace': node.get_namespace(),
+                  'hail.recorded_topics': ','.join(names.values())}
         if p['manifest']:  # validated: a bag never carries a manifest that does not load
-            custom['hail.manifest'] = load_manifest(p['manifest']).model_dump_json()
+            manifest = load_manifest(p['manifest'])
+            check_namespace(node, manifest)
+            custom['hail.manifest'] = manifest.model_dump_json()
         custom.update(load_custom_data(p['custom_data_file']))
         writer = SegmentedBagWriter(bag_path, segment_s=segment_s, custom_data=custom)
     except (ValueError, OSError) as e:
@@ -93,15 +102,15 @@ def main(argv=None) -> int:
     clock = node.get_clock()
     received = {k: 0 for k in keys}
     closed_reported = [0]
-    # the newest pack-state stamp written, for the lockstep sim's pacing (/hail/recorder/progress)
+    # the newest pack-state stamp written, for the lockstep sim's pacing (recorder/progress)
     newest_state_ns, published_ns = [-1], [-1]
 
     def make_cb(key):
-        spec = contract.TOPICS[key]
+        name = names[key]
         is_state = key == 'sim_pack_state'
 
         def cb(raw: bytes):
-            writer.write(spec.name, clock.now().nanoseconds, raw)
+            writer.write(name, clock.now().nanoseconds, raw)
             received[key] += 1
             if is_state:
                 newest_state_ns[0] = max(newest_state_ns[0], decode_battery_loop(raw)[0])
@@ -113,7 +122,7 @@ def main(argv=None) -> int:
     subs = []
     for k in keys:
         spec = contract.TOPICS[k]
-        writer.add_topic(spec.name, spec.msg_type)
+        writer.add_topic(names[k], spec.msg_type)
         # a deep reader queue: a burst while a segment closes must wait, not be dropped
         qos = qos_profile(contract.QosSpec(spec.qos.reliable, spec.qos.transient_local,
                                            max(spec.qos.depth, 2000)))
@@ -132,7 +141,7 @@ def main(argv=None) -> int:
     def publish_diagnostics():
         entry = r.StatusEntry(r.Level.OK, f'{contract.RECORDER_NODE}: bag', f'recording to {bag_path}',
                               'rosbags-mcap',
-                              tuple((contract.TOPICS[k].name, str(n)) for k, n in received.items())
+                              tuple((names[k], str(n)) for k, n in received.items())
                               + (('segments_closed', str(writer.segments_closed)),))
         diag.publish(r.DiagnosticsReport(clock.now().nanoseconds, (entry,)))
 

@@ -13,6 +13,11 @@ Compares, as the seed's tables 4.4-4.7, the energy of the trial three ways:
 And, as table 3.3, the charge withdrawn from one string (the test pack's scale). Plus plots of
 voltage, current and power (HAIL vs logger vs Sim, full run and a startup close-up, as figures
 4.5-4.15), the timing summary and the supervisor's events, as Markdown, CSV and PNG.
+
+The run's topics are read under its namespace (the recorder's, `hail.namespace` in the bag, else
+the manifest's `ros.namespace`): `/rig2/sim/pack_state` for a trial run with `--namespace /rig2`.
+The global /diagnostics of a domain shared with another rig holds both rigs' statuses: the report
+keeps those naming its namespace (contract.NAMESPACE_KEY).
 """
 
 from __future__ import annotations
@@ -36,9 +41,10 @@ def _err(a: float, b: float) -> float:
     return abs(a - b) / abs(b) * 100.0 if b else math.nan
 
 
-def load_bag_series(bag: Path) -> dict:
-    """The bag's loop, telemetry, logger and event streams as arrays / lists."""
-    names = {t.name: k for k, t in contract.TOPICS.items()}
+def load_bag_series(bag: Path, namespace: str = contract.DEFAULT_NAMESPACE) -> dict:
+    """The bag's loop, telemetry, logger and event streams (those of ``namespace``) as arrays /
+    lists."""
+    names = {t.full_name(namespace): k for k, t in contract.TOPICS.items()}
     demands, feedback, logger, test_pack, twin, events, diags = {}, {}, [], [], [], [], []
     sim_pack = []
     for topic, _, _, msg in read_bag(bag):
@@ -61,7 +67,8 @@ def load_bag_series(bag: Path) -> dict:
         elif key == 'events':
             events += [(rec.stamp_ns, e) for e in rec.entries]
         elif key == 'diagnostics':
-            diags += [e for e in rec.entries if e.name.startswith(contract.SIM_NODE)]
+            diags += [e for e in rec.entries if e.name.startswith(contract.SIM_NODE)
+                      and contract.from_namespace(e, namespace)]
     # every demand, with the bench voltage the sim ran on: its own reply, or in realtime, where
     # a late reply is a missed exchange and the sim holds the last voltage, the newest earlier
     # reply (by stamp; before the first one, the twin's voltage)
@@ -119,6 +126,11 @@ def run_manifest(run_dir: Path) -> RunManifest:
     raise ConfigError(f'{run_dir}: no run manifest in the bag or the run directory')
 
 
+def run_namespace(run_dir: Path, manifest: RunManifest) -> str:
+    """Where the run's topics are in its bag: the recorder's namespace, else the manifest's."""
+    return bag_custom_data(run_dir / 'bag').get('hail.namespace') or manifest.ros.namespace
+
+
 def pure_simulation(manifest: RunManifest, duration_s: float) -> dict:
     """The Sim column: the same trial on the plant's own pack, per I/O period."""
     from hail_sim.config import trial_from_resolved
@@ -159,7 +171,7 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
     run = _run_info(manifest)
     run_json = json.loads((run_dir / 'run.json').read_text()) if (run_dir / 'run.json').exists() else {}
     n_sim, m_sim = manifest.sim_pack.series, manifest.sim_pack.parallel
-    s = load_bag_series(bag)
+    s = load_bag_series(bag, run_namespace(run_dir, manifest))
     t = s['t']
     period = manifest.timing.io_period_s
     sim_time = float(t[-1] + period) if len(t) else 0.0

@@ -17,12 +17,15 @@ from pydantic import ValidationError
 
 from hail_hw_bridge.config import load_bench
 from hail_msgs_py.configio import ConfigError, resolve_config
+from hail_msgs_py.contract import DEFAULT_NAMESPACE, validate_namespace
+from hail_msgs_py.env import check_domain_id
 from hail_msgs_py.limits import LimitsConfig
 from hail_msgs_py.manifest import (
     BenchSpec,
     EmulatorSpec,
     LimitSpec,
     PackSpec,
+    RosSpec,
     RunManifest,
     TimingSpec,
     TrialSpec,
@@ -71,9 +74,18 @@ def resolve_limits(trial) -> tuple[LimitsConfig, dict[str, LimitSpec]]:
 def resolve_run(trial: str | Path, *, bench: str = 'none', timing: str = '', fidelity: str | None = None,
                 duration_s: float | None = None, imperfections: str = 'ideal', latency_s: float = 0.0,
                 seed: int = 1, snapshot_period_s: float = 0.0, overrun_policy: str = 'trip',
-                run_id: str | None = None) -> RunManifest:
+                run_id: str | None = None, namespace: str = DEFAULT_NAMESPACE,
+                domain_id: int | None = None, domain_leased: bool = False) -> RunManifest:
     """Resolve a run. ``bench``: 'none' (pure), 'emulated' or a bench name/path;
-    ``snapshot_period_s`` 0: about 20 snapshots over the run, at least 1 sim second apart."""
+    ``snapshot_period_s`` 0: about 20 snapshots over the run, at least 1 sim second apart;
+    ``namespace`` and ``domain_id``: where its nodes run on the ROS graph (``domain_leased``: the
+    runner chose the domain)."""
+    try:
+        ros = RosSpec(namespace=validate_namespace(namespace),
+                      domain_id=None if domain_id is None else check_domain_id(domain_id),
+                      domain_leased=domain_leased)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     rt = load_trial(trial, {'fidelity': fidelity} if fidelity else None)
     source = str(Path(rt.source).resolve())
     fid = rt.fidelity
@@ -129,4 +141,4 @@ def resolve_run(trial: str | Path, *, bench: str = 'none', timing: str = '', fid
         timing=t, sim_pack=PackSpec(cell=pack.cell, series=pack.n_series, parallel=pack.m_parallel),
         test_pack=test_pack, bench=bench_spec, emulator=emulator, limits=limits,
         actions={k: v.value for k, v in limits_cfg.actions},
-        software=software_versions(), resolved=rt.dump())
+        software=software_versions(), resolved=rt.dump(), ros=ros)

@@ -6,17 +6,22 @@
 Checks (hail_supervisor.limits, with the limits of the run manifest, resolved from the trial's
 `limits` section, and its test pack): SOC window, test-pack cell voltage (over the test pack's
 cells in series), temperature, bridge trips, stale data and lost nodes; every event goes to
-/hail/supervisor/events (so into the bag) with its action. On end_trial or safe_stop, and when the
+supervisor/events (so into the bag) with its action. On end_trial or safe_stop, and when the
 sim reports it finished, it runs the shutdown sequence once: the bridge to its safe state first
-(lifecycle deactivate), then the sim (/hail/sim/stop), then the bag (/hail/recorder/close), each
+(lifecycle deactivate), then the sim (sim/stop), then the bag (recorder/close), each
 step reported as an event, and exits 0 (trial complete) or 3 (trial failed). A lost sim with the
 `restart` action is reported as an event for the trial runner, which owns the processes.
 
 Operator commands (`hail command`, `hail monitor`) come here, not to the sim, so each one is
-checked against the trial's state and recorded: /hail/supervisor/safe_stop, /hail/supervisor/pause
-(SetBool) and /hail/supervisor/snapshot (Trigger) forward to the sim and publish the request and
+checked against the trial's state and recorded: supervisor/safe_stop, supervisor/pause
+(SetBool) and supervisor/snapshot (Trigger) forward to the sim and publish the request and
 the sim's confirmation as `operator.*` events. /diagnostics once a second: the limits in force, the
 age of each watched source and the shutdown state.
+
+Every name is relative, in the node's namespace (/hail, or `-r __ns:=NS`): the services it calls
+(the sim's, the recorder's, the bridge's lifecycle `hail_bridge/get_state`) are its trial's. Of the
+global /diagnostics it heeds only its own namespace's statuses (another rig's sim finishing is not
+this trial's end).
 """
 
 from __future__ import annotations
@@ -28,7 +33,9 @@ import time
 from hail_msgs_py import contract
 from hail_msgs_py import records as r
 from hail_msgs_py.manifest import load_manifest
-from hail_msgs_py.ros import Param, RecordPublisher, create_record_subscription, declare_parameters, run_node
+from hail_msgs_py.contract import from_namespace
+from hail_msgs_py.ros import (Param, RecordPublisher, check_namespace, create_record_subscription,
+                              declare_parameters, run_node)
 
 from .limits import Action, LimitEvent, LimitMonitor, limits_of
 
@@ -48,11 +55,13 @@ class Supervisor:
         from std_srvs.srv import SetBool, Trigger
 
         self.rclpy = rclpy
-        self.node = node = Node(contract.SUPERVISOR_NODE)
+        self.node = node = Node(contract.SUPERVISOR_NODE, namespace=contract.DEFAULT_NAMESPACE)
+        self.namespace = node.get_namespace()
         p = declare_parameters(node, PARAMETERS)
         if not p['manifest']:
             raise ValueError('parameter manifest is required (a run directory\'s manifest.json)')
         self.manifest = m = load_manifest(p['manifest'])
+        check_namespace(node, m)
         self.check_period = p['check_period_s']
         self.timeout = p['service_timeout_s']
         hail = m.timing.mode == 'hail'
@@ -73,7 +82,7 @@ class Supervisor:
         # which cost 80 % of a core at 100 Hz of feedback and delayed operator commands by 0.5 s.
         # Services and clients on a second node with a multi-threaded executor: a service call
         # forwarded to the sim blocks one thread while another completes the reply.
-        self.ops = Node(f'{contract.SUPERVISOR_NODE}_operator')
+        self.ops = Node(f'{contract.SUPERVISOR_NODE}_operator', namespace=self.namespace)
         self.data_lock = threading.Lock()  # the data callbacks and the diagnostics timer
         for key, check in (('sim_pack_state', mon.on_sim_pack), ('test_pack_state', mon.on_test_pack),
                            ('test_pack_temperature', mon.on_temperature), ('pack_feedback', mon.on_feedback)):
@@ -143,6 +152,8 @@ class Supervisor:
 
     def _on_diagnostics_locked(self, rep: r.DiagnosticsReport) -> None:
         for e in rep.entries:
+            if not from_namespace(e, self.namespace):  # another rig in this domain
+                continue
             if e.name == f'{contract.SIM_NODE}: loop' and dict(e.values).get('finished') == 'true':
                 failed = dict(e.values).get('exit_code', '0') != '0'
                 self.sim_finished = True
@@ -229,14 +240,15 @@ class Supervisor:
         """Blocking service call from a sequence or service thread (the executor completes the
         future)."""
         cli = self._client(srv_type, name)
+        full = self.ops.resolve_service_name(name)
         if not cli.wait_for_service(timeout_sec=self.timeout):
-            return None, f'{name} not available'
+            return None, f'{full} not available'
         fut = cli.call_async(request)
         done = threading.Event()
         fut.add_done_callback(lambda _f: done.set())
         if not done.wait(self.timeout):
             cli.remove_pending_request(fut)
-            return None, f'{name}: no reply within {self.timeout} s'
+            return None, f'{full}: no reply within {self.timeout} s'
         return fut.result(), ''
 
     def _bridge_safe(self) -> tuple[bool, str]:
@@ -244,13 +256,13 @@ class Supervisor:
         from lifecycle_msgs.srv import ChangeState, GetState
         if not self.bridge_node:
             return True, 'no bridge in this trial'
-        st, err = self._call(GetState, f'/{self.bridge_node}/get_state', GetState.Request())
+        st, err = self._call(GetState, contract.BRIDGE_GET_STATE, GetState.Request())
         if st is None:
             return False, f'bridge state unknown ({err})'
         state = st.current_state.id
         if state != State.PRIMARY_STATE_ACTIVE:
             return True, f'bridge already {st.current_state.label}'
-        res, err = self._call(ChangeState, f'/{self.bridge_node}/change_state',
+        res, err = self._call(ChangeState, contract.BRIDGE_CHANGE_STATE,
                               ChangeState.Request(transition=Transition(id=Transition.TRANSITION_DEACTIVATE)))
         if res is None or not res.success:
             return False, f'deactivate failed ({err or "refused"})'

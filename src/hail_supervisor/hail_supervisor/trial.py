@@ -5,7 +5,7 @@ lost sim is restarted together with a fresh emulator and bridge restored from th
 (the old bridge has gone to its safe state on losing the sim), so the trial ends as an
 uninterrupted one would.
 
-    hail trial uuv_lwv_3kt_hail_demo --bench emulated --timing lockstep
+    hail trial uuv_lwv_3kt_hail_demo --bench emulated --timing lockstep [--domain N] [--namespace NS]
 
 The trial is resolved once into the run manifest (hail_supervisor.resolve; everything is checked
 before a process starts) and every node takes its run from that file. Readiness is read from ROS
@@ -18,6 +18,11 @@ on its own with `ros2 run <pkg> <exe> --ros-args --params-file params/<node>.yam
 `logs/<node>.log`, `processes.json` (every process started, with its PID, as it starts), `bag/`
 (rosbag2 MCAP), `snapshots/`, `results/`, `report/` and `run.json` (what ran, exit codes, the
 outcome).
+The run has a ROS domain and a namespace of its own: by default a free ROS_DOMAIN_ID is leased
+(hail_msgs_py.env.TrialLease, held until the runner exits), `--domain N` chooses one (shared with
+whatever else runs there), and the pair (domain, namespace) is exclusive on this machine. Every
+node is started with ROS_DOMAIN_ID and `--ros-args -r __ns:=<namespace>`; both go into the
+manifest (`ros`) and are printed at the start, for `hail monitor --domain N --namespace NS`.
 Every child runs in its own session, so Ctrl-C reaches only the runner, which asks the
 supervisor for a safe stop (bridge to the safe state first, then the sim, then the bag) and then
 stops whatever is left by PID. No process is left behind on any path.
@@ -38,7 +43,8 @@ import yaml
 
 from hail_msgs_py import contract
 from hail_msgs_py.configio import ConfigError
-from hail_msgs_py.env import apply_ros_defaults
+from hail_msgs_py.contract import DEFAULT_NAMESPACE, from_namespace
+from hail_msgs_py.env import TrialLease, apply_ros_defaults
 from hail_msgs_py.manifest import MANIFEST_FILE, write_json_atomic, write_manifest
 from hail_msgs_py.snapshot import load_snapshot
 
@@ -63,6 +69,8 @@ class TrialOptions:
     progress: bool = True
     report: bool = True
     start_timeout_s: float = 60.0
+    namespace: str = DEFAULT_NAMESPACE  # of every node (their topics and services)
+    domain_id: int | None = None  # ROS_DOMAIN_ID; None: lease a free one
 
 
 @dataclass
@@ -93,13 +101,30 @@ class TrialRunner:
     def __init__(self, opts: TrialOptions):
         self.opts = opts
         stamp = dt.datetime.now().strftime('%Y%m%d-%H%M%S')
+        from hail_msgs_py.contract import validate_namespace
+        try:
+            validate_namespace(opts.namespace)
+            # held until the runner ends: no other HAIL run on this machine takes this domain
+            # (leased) or this domain and namespace (either way)
+            self.lease = TrialLease(opts.namespace, opts.domain_id)
+        except (ValueError, RuntimeError) as e:
+            raise TrialError(str(e)) from None
+        try:
+            self._setup(opts, stamp)
+        except BaseException:
+            self.lease.release()
+            raise
+
+    def _setup(self, opts: TrialOptions, stamp: str) -> None:
         try:
             self.manifest = m = resolve_run(
                 opts.trial, bench=opts.bench, timing=opts.timing, fidelity=opts.fidelity,
                 duration_s=opts.duration_s, imperfections=opts.imperfections, latency_s=opts.latency_s,
-                seed=opts.seed, snapshot_period_s=opts.snapshot_period_s, overrun_policy=opts.overrun_policy)
+                seed=opts.seed, snapshot_period_s=opts.snapshot_period_s, overrun_policy=opts.overrun_policy,
+                namespace=opts.namespace, domain_id=self.lease.domain_id, domain_leased=self.lease.leased)
         except (ConfigError, FileNotFoundError) as e:
             raise TrialError(str(e)) from None
+        self.namespace, self.domain_id = m.ros.namespace, m.ros.domain_id
         self.pure = m.timing.mode == 'pure'
         self.emulated = bool(m.bench and m.bench.emulated)  # its instruments are hail-bench's
         self.timing = m.timing.timing
@@ -112,6 +137,7 @@ class TrialRunner:
         self.env = dict(os.environ)
         apply_ros_defaults(self.env)
         self.env['PYTHONUNBUFFERED'] = '1'
+        self.env['ROS_DOMAIN_ID'] = str(self.domain_id)  # every child, the emulator too
         self.env.setdefault('ROS_LOG_DIR', str(self.dir / 'logs' / 'ros'))
         self.procs: dict[str, NodeProcess] = {}
         self.pids: list[dict] = []
@@ -135,7 +161,8 @@ class TrialRunner:
 
     def _node(self, name: str, module: str, params: dict) -> NodeProcess:
         pf = write_params(self.dir / 'params' / f'{name}.yaml', params)
-        return self._start(name, python_module(module, '--ros-args', '--params-file', str(pf)))
+        return self._start(name, python_module(module, '--ros-args', '-r', f'__ns:={self.namespace}',
+                                               '--params-file', str(pf)))
 
     @property
     def lockstep_bench(self) -> bool:
@@ -195,7 +222,8 @@ class TrialRunner:
         self._wait(br, self._bridge_is_active, 'the bridge')
 
     def _bridge_is_active(self) -> bool:
-        """The bridge's lifecycle state, asked over its standard get_state service."""
+        """The bridge's lifecycle state, asked over its standard get_state service (in the trial's
+        namespace, as the runner's node is)."""
         from lifecycle_msgs.msg import State
         from lifecycle_msgs.srv import GetState
         if self.bridge_active:
@@ -203,7 +231,7 @@ class TrialRunner:
         cli = self.clients.get('bridge_state')
         if cli is None:
             cli = self.clients['bridge_state'] = self.node.create_client(
-                GetState, f'/{contract.BRIDGE_NODE}/get_state')
+                GetState, contract.BRIDGE_GET_STATE)
         if not cli.service_is_ready():
             return False
         pending = self.clients.get('bridge_state_future')
@@ -250,17 +278,19 @@ class TrialRunner:
         from hail_msgs_py import ros
         from hail_msgs_py.ros import create_record_subscription
         self.ctx = rclpy.Context()
-        # its own participant: the same LOCALHOST defaults as the nodes it starts
-        ros.init(['hail_trial'], context=self.ctx)
-        node = rclpy.create_node('hail_trial_runner', context=self.ctx)
+        # its own participant: the same LOCALHOST defaults, domain and namespace as the nodes it
+        # starts (relative contract names resolve in the trial's namespace)
+        ros.init(['hail_trial'], context=self.ctx, domain_id=self.domain_id)
+        node = rclpy.create_node('hail_trial_runner', context=self.ctx, namespace=self.namespace)
 
         def on_pack(s):
             self.state.sim_time_s = s.stamp_ns * 1e-9
             self.state.soc = s.soc
             self.state.power_w = s.power_w
 
-        def on_diagnostics(rep):
-            if any(e.name == f'{contract.RECORDER_NODE}: bag' for e in rep.entries):
+        def on_diagnostics(rep):  # /diagnostics is global: this trial's recorder, not another rig's
+            if any(e.name == f'{contract.RECORDER_NODE}: bag' and from_namespace(e, self.namespace)
+                   for e in rep.entries):
                 self.state.recorder_ready = True
 
         def on_events(rep):
@@ -339,6 +369,10 @@ class TrialRunner:
         executor.add_node(node)
         interrupted = False
         t0 = time.monotonic()
+        how = ' (leased)' if self.lease.leased else ' (shared with another run)' if self.lease.shared else ''
+        self._say(f'{self.manifest.trial.name}: ROS domain {self.domain_id}{how}, namespace '
+                  f'{self.namespace}; watch it with: hail monitor --domain {self.domain_id} '
+                  f'--namespace {self.namespace}')
         try:
             self.start_all()
             if self.opts.progress:
@@ -388,11 +422,13 @@ class TrialRunner:
             self.stop_all()
             node.destroy_node()
             self.ctx.try_shutdown()
+            self.lease.release()  # every child is gone: the domain and namespace are free again
         ends = [e for e in self.state.events if e.name == 'shutdown.bag']
         if ends and not self.reason:
             self.reason = dict(ends[-1].values).get('reason', ends[-1].message)
         summary = {'trial': self.manifest.trial.name, 'run_id': self.manifest.run_id,
                    'outcome': self.outcome, 'reason': self.reason,
+                   'namespace': self.namespace, 'domain_id': self.domain_id,
                    'bench': self.opts.bench, 'timing': self.timing, 'restarts': self.restarts,
                    'wall_s': time.monotonic() - t0, 'sim_time_s': self.state.sim_time_s,
                    'exit_codes': {n: p.poll() for n, p in self.procs.items()},
@@ -436,7 +472,7 @@ def main_trial(args) -> int:
     opts = TrialOptions(trial=args.trial, bench=args.bench, timing=args.timing or '', out=args.out,
                         duration_s=args.duration, fidelity=args.fidelity, imperfections=args.imperfections,
                         latency_s=args.latency, seed=args.seed, snapshot_period_s=args.snapshot_period,
-                        overrun_policy=args.overrun_policy,
+                        overrun_policy=args.overrun_policy, namespace=args.namespace, domain_id=args.domain,
                         progress=not args.no_progress, report=not args.no_report)
     try:
         runner = TrialRunner(opts)
