@@ -158,9 +158,10 @@ def test_configure_failure_is_reported_and_safe(emu, node_process, tmp_path):
     assert emu.load_state()[0] is False
 
 
-def test_exception_in_the_demand_path_exits_with_the_load_off(emu, node_process, rclpy_node):
-    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true',
-                                    '-p', 'test_raise_after_demands:=3'), name='bridge')
+def test_exception_in_the_demand_path_exits_with_the_load_off(emu, node_process, rclpy_node, ros_env):
+    # the test hook is an environment variable, not a parameter of the production bridge
+    env = {**ros_env, 'HAIL_TEST_BRIDGE_RAISE_AFTER_DEMANDS': '3'}
+    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true'), name='bridge', env=env)
     proc.wait_for_output(r'bridge ready', timeout=30)
     sim = Sim(rclpy_node)
     spin_until(rclpy_node, lambda: sim.pub.subscription_count() > 0, 10, 'bridge subscription')

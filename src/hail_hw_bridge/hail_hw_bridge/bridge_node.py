@@ -18,6 +18,10 @@ safe-state problems, demands, messages published, a trip, a configure error) is 
 ``result_file`` (JSON, atomically). Readiness is the lifecycle state (``hail_bridge/get_state``).
 Every name is relative to the node's namespace (/hail unless ``-r __ns:=NS``): the lifecycle
 services are ``<ns>/hail_bridge/get_state`` etc.
+
+Test hook (not a parameter: nothing of it in ``ros2 param list``): with the environment variable
+``HAIL_TEST_BRIDGE_RAISE_AFTER_DEMANDS=N`` set, an emulated bench's bridge raises in the demand
+path at demand N (the exit path under test); ignored, with a warning, on a real bench.
 """
 
 from __future__ import annotations
@@ -50,9 +54,8 @@ PARAMETERS = (
     Param('restore_from', '', 'snapshot (.npz) holding a bridge state: continue from it at activation, the '
           'emulator included ("" = fresh start)'),
     Param('result_file', '', 'JSON file written on exit: why, safe-state problems, counts ("" = none)'),
-    Param('test_raise_after_demands', 0, 'tests only: raise in the demand path after N demands (0 = off)',
-          min=0),
 )
+TEST_RAISE_VAR = 'HAIL_TEST_BRIDGE_RAISE_AFTER_DEMANDS'  # tests only: see the module's doc
 
 
 def _health(v: int) -> r.PackHealth:
@@ -106,6 +109,7 @@ class BridgeNode:
         self.log = node.get_logger()
         if self.manifest is not None:
             check_namespace(node, self.manifest)
+        self.raise_after = self._test_hook()
         self.configure_error = ''  # why configure failed, for the result file
         self.core = None
         self.bench = None
@@ -129,6 +133,18 @@ class BridgeNode:
         self.restored_from = ''
         from std_srvs.srv import Trigger
         node.create_service(Trigger, contract.SERVICES['bridge_state'].name, self._srv_state)
+
+    def _test_hook(self) -> int:
+        """HAIL_TEST_BRIDGE_RAISE_AFTER_DEMANDS: a test's, on an emulated bench only; 0 = off."""
+        import os
+        value = os.environ.get(TEST_RAISE_VAR, '').strip()
+        if not value:
+            return 0
+        if self.manifest is None or not self.manifest.bench.emulated:
+            self.log.warning(f'{TEST_RAISE_VAR} ignored: test hooks run on an emulated bench only')
+            return 0
+        self.log.warning(f'TEST HOOK {TEST_RAISE_VAR}={value}: the demand path raises at demand {value}')
+        return int(value)
 
     # ------------------------------------------------------------------ guard (rclpy 7.1.6)
     def _guard_change_state(self) -> None:
@@ -308,7 +324,7 @@ class BridgeNode:
             return
         self.n_demands += 1
         self.last_demand_at = time.monotonic()
-        if self.n_demands == self.p['test_raise_after_demands']:
+        if self.n_demands == self.raise_after:
             raise RuntimeError(f'test hook: raising in the demand path at demand {self.n_demands}')
         s = core.step(d.stamp_ns, d.current_a)
         health = _health(s.health)
