@@ -98,7 +98,10 @@ def load_bag_series(bag: Path, namespace: str = contract.DEFAULT_NAMESPACE) -> d
 def message_counts(bag: Path, run_json: dict) -> list[dict]:
     """Per topic: messages recorded in the bag, and published where the publisher reported its
     count (the sim's result line, the bridge's exit line; a restarted sim counts from its
-    restart, so its topics are left without a published figure)."""
+    restart, so its topics are left without a published figure). A global topic (/clock) with more
+    recorded than this run published also carries another rig's messages (a domain shared in two
+    namespaces; a Clock names no publisher): its missing count is unknown (None, `shared`)."""
+    global_names = {t.name for t in contract.TOPICS.values() if t.is_global}
     from rosbags.rosbag2 import Reader
     recorded: dict[str, int] = {}
     with Reader(bag) as reader:
@@ -111,8 +114,9 @@ def message_counts(bag: Path, run_json: dict) -> list[dict]:
     rows = []
     for name in sorted(set(recorded) | set(published)):
         pub, rec = published.get(name), recorded.get(name, 0)
+        shared = name in global_names and pub is not None and rec > pub
         rows.append({'topic': name, 'published': pub, 'recorded': rec,
-                     'missing': None if pub is None else pub - rec})
+                     'missing': None if pub is None or shared else pub - rec, 'shared': shared})
     return rows
 
 
@@ -313,7 +317,10 @@ def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[
     for c in counts:
         lines.append(f"| `{c['topic']}` | {'-' if c['published'] is None else c['published']} | "
                      f"{c['recorded']} | {'-' if c['missing'] is None else c['missing']} |")
-    lines += ['', '"-": several publishers, or the publisher did not report its count.', '',
+    lines += ['', '"-": several publishers, or the publisher did not report its count'
+              + ('; a global topic with more recorded than published also carries another rig of '
+                 'the domain (its own losses cannot be told)' if any(c['shared'] for c in counts) else '')
+              + '.', '',
               '## Timing', '']
     d = s['sim_diagnostics']
     if d is not None:
