@@ -209,6 +209,14 @@ def test_command_without_a_trial_says_so(node_process):
     assert 'no supervisor offers /hail/supervisor/pause' in p.output()
 
 
+@pytest.mark.parametrize('args, message', [
+    (('command', 'pause', '--namespace', 'rig2'), "hail command: namespace 'rig2' must be absolute"),
+    (('monitor', '--domain', '102'), 'hail monitor: ROS domain 102 is out of range 0..101')])
+def test_a_bad_domain_or_namespace_is_named_before_any_dds(node_process, args, message):
+    p = node_process(hail(*args), name='bad-options')
+    assert p.wait_exit(60) == 2 and message in p.output()
+
+
 def test_live_view_draws_in_a_terminal_and_quits_on_q(ros_env):
     import subprocess
     master, slave = pty.openpty()

@@ -166,14 +166,15 @@ def domain_of(domain: int | None) -> int:
 
 
 def _graph_options(args) -> tuple[str, int | None]:
-    """--namespace and --domain, checked (SystemExit naming the problem, before any DDS)."""
+    """--namespace and --domain, checked before any DDS: a bad one is named, exit code 2 (usage)."""
     from hail_msgs_py.contract import validate_namespace
     from hail_msgs_py.env import check_domain_id
     try:
         ns = validate_namespace(args.namespace)
         domain = None if args.domain is None else check_domain_id(args.domain)
     except ValueError as e:
-        raise SystemExit(f'hail {args.cmd}: {e}') from None
+        print(f'hail {args.cmd}: {e}', file=sys.stderr)
+        raise SystemExit(2) from None
     return ns, domain
 
 
