@@ -116,8 +116,9 @@ def test_lifecycle_services_and_invalid_transition_guard(emu, node_process, rclp
     from lifecycle_msgs.srv import ChangeState, GetState
 
     proc = node_process(bridge_args(emu), name='bridge')
-    change = rclpy_node.create_client(ChangeState, '/hail_bridge/change_state')
-    get = rclpy_node.create_client(GetState, '/hail_bridge/get_state')
+    # the lifecycle services are the node's own, in its namespace (/hail by default)
+    change = rclpy_node.create_client(ChangeState, '/hail/hail_bridge/change_state')
+    get = rclpy_node.create_client(GetState, '/hail/hail_bridge/get_state')
     assert change.wait_for_service(timeout_sec=30) and get.wait_for_service(timeout_sec=10)
 
     def call(client, req):
@@ -157,7 +158,7 @@ def test_node_info_lists_the_demand_subscription_on_the_bridge(emu, node_process
 
     def subscriptions():
         try:
-            return dict(rclpy_node.get_subscriber_names_and_types_by_node('hail_bridge', '/'))
+            return dict(rclpy_node.get_subscriber_names_and_types_by_node('hail_bridge', '/hail'))
         except Exception:  # noqa: BLE001 - not discovered yet
             return {}
     subs = spin_until(rclpy_node, lambda: demand in subscriptions() and subscriptions(), 10,
@@ -182,9 +183,10 @@ def test_configure_failure_is_reported_and_safe(emu, node_process, tmp_path):
     assert emu.load_state()[0] is False
 
 
-def test_exception_in_the_demand_path_exits_with_the_load_off(emu, node_process, rclpy_node):
-    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true',
-                                    '-p', 'test_raise_after_demands:=3'), name='bridge')
+def test_exception_in_the_demand_path_exits_with_the_load_off(emu, node_process, rclpy_node, ros_env):
+    # the test hook is an environment variable, not a parameter of the production bridge
+    env = {**ros_env, 'HAIL_TEST_BRIDGE_RAISE_AFTER_DEMANDS': '3'}
+    proc = node_process(bridge_args(emu, '-p', 'auto_start:=true'), name='bridge', env=env)
     proc.wait_for_output(r'bridge ready', timeout=30)
     sim = Sim(rclpy_node)
     spin_until(rclpy_node, lambda: sim.pub.subscription_count() > 0, 10, 'bridge subscription')

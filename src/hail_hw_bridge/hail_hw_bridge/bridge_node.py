@@ -12,12 +12,18 @@ Lifecycle: configure opens the instruments, drives them to zero, writes and read
 limits; activate turns the load input (and the supply) on; deactivate, cleanup, shutdown and
 error go to the safe state; shutdown (from any state) also ends the process (exit code 0). The
 demand subscription is this node's (made at activation, served by a dedicated thread,
-ros_pump.py). Subscribes to /hail/sim/pack_current_demand and answers each demand
-on /hail/bridge/pack_feedback (same stamp); publishes the raw test pack, the temperature, the
+ros_pump.py). Subscribes to sim/pack_current_demand and answers each demand
+on bridge/pack_feedback (same stamp); publishes the raw test pack, the temperature, the
 independent logger and /diagnostics. Whatever way it exits (exception, SIGINT, SIGTERM, a lost
 sim through the command watchdog) the instruments are left off, and the outcome (why it ended,
 safe-state problems, demands, messages published, a trip, a configure error) is written to
-``result_file`` (JSON, atomically). Readiness is the lifecycle state (``/hail_bridge/get_state``).
+``result_file`` (JSON, atomically). Readiness is the lifecycle state (``hail_bridge/get_state``).
+Every name is relative to the node's namespace (/hail unless ``-r __ns:=NS``): the lifecycle
+services are ``<ns>/hail_bridge/get_state`` etc.
+
+Test hook (not a parameter: nothing of it in ``ros2 param list``): with the environment variable
+``HAIL_TEST_BRIDGE_RAISE_AFTER_DEMANDS=N`` set, an emulated bench's bridge raises in the demand
+path at demand N (the exit path under test); ignored, with a warning, on a real bench.
 """
 
 from __future__ import annotations
@@ -31,8 +37,8 @@ import traceback
 from hail_msgs_py import contract
 from hail_msgs_py import records as r
 from hail_msgs_py.manifest import load_manifest, write_json_atomic
-from hail_msgs_py.ros import (Param, RecordPublisher, declare_parameters, init, parse_node_args,
-                              shutdown_exceptions)
+from hail_msgs_py.ros import (Param, RecordPublisher, check_namespace, declare_parameters, init,
+                              parse_node_args, shutdown_exceptions)
 
 from .cdr import encode_feedback
 
@@ -50,9 +56,8 @@ PARAMETERS = (
     Param('restore_from', '', 'snapshot (.npz) holding a bridge state: continue from it at activation, the '
           'emulator included ("" = fresh start)'),
     Param('result_file', '', 'JSON file written on exit: why, safe-state problems, counts ("" = none)'),
-    Param('test_raise_after_demands', 0, 'tests only: raise in the demand path after N demands (0 = off)',
-          min=0),
 )
+TEST_RAISE_VAR = 'HAIL_TEST_BRIDGE_RAISE_AFTER_DEMANDS'  # tests only: see the module's doc
 
 
 def _health(v: int) -> r.PackHealth:
@@ -90,7 +95,7 @@ class BridgeNode:
             def on_error(self, state):
                 return outer.on_error()
 
-        self.node = node = _Node(contract.BRIDGE_NODE)
+        self.node = node = _Node(contract.BRIDGE_NODE, namespace=contract.DEFAULT_NAMESPACE)
         self._guard_change_state()
         self.p = declare_parameters(node, PARAMETERS)
         self.manifest, self.manifest_error = None, ''  # main() ends the process on an error
@@ -104,6 +109,9 @@ class BridgeNode:
             self.manifest, self.manifest_error = None, str(exc)
         self.lockstep = self.manifest is not None and self.manifest.timing.timing == 'lockstep'
         self.log = node.get_logger()
+        if self.manifest is not None:
+            check_namespace(node, self.manifest)
+        self.raise_after = self._test_hook()
         self.configure_error = ''  # why configure failed, for the result file
         self.core = None
         self.bench = None
@@ -126,6 +134,18 @@ class BridgeNode:
         self.restored_from = ''
         from std_srvs.srv import Trigger
         node.create_service(Trigger, contract.SERVICES['bridge_state'].name, self._srv_state)
+
+    def _test_hook(self) -> int:
+        """HAIL_TEST_BRIDGE_RAISE_AFTER_DEMANDS: a test's, on an emulated bench only; 0 = off."""
+        import os
+        value = os.environ.get(TEST_RAISE_VAR, '').strip()
+        if not value:
+            return 0
+        if self.manifest is None or not self.manifest.bench.emulated:
+            self.log.warning(f'{TEST_RAISE_VAR} ignored: test hooks run on an emulated bench only')
+            return 0
+        self.log.warning(f'TEST HOOK {TEST_RAISE_VAR}={value}: the demand path raises at demand {value}')
+        return int(value)
 
     # ------------------------------------------------------------------ guard (rclpy 7.1.6)
     def _guard_change_state(self) -> None:
@@ -308,7 +328,7 @@ class BridgeNode:
             return
         self.n_demands += 1
         self.last_demand_at = time.monotonic()
-        if self.n_demands == self.p['test_raise_after_demands']:
+        if self.n_demands == self.raise_after:
             raise RuntimeError(f'test hook: raising in the demand path at demand {self.n_demands}')
         s = core.step(d.stamp_ns, d.current_a)
         health = _health(s.health)
@@ -392,7 +412,7 @@ class BridgeNode:
         self.exit_info = {'why': why, 'configure_error': self.configure_error,
                           'safe_state_problems': problems, 'demands': self.n_demands,
                           'demand_takes': dict(self.takes),
-                          'published': {p.spec.name: p.count for k, p in self.pub.items()
+                          'published': {p.topic_name: p.count for k, p in self.pub.items()
                                         if k != 'diagnostics'},
                           'trip': (None if self.core is None or self.core.trip is None
                                    else {'health': self.core.trip.name,

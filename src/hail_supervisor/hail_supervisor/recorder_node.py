@@ -8,15 +8,20 @@ contract topic (or the keys in `topics`), stamps each message with the wall cloc
 bag's log time; use_sim_time does not change it), and writes zstd-compressed segments that close
 every `segment_s` seconds (see bag.py), each topic with the QoS its publishers offer (the
 contract's): a kill loses at most the open segment. Counts per topic go to /diagnostics once a
-second, and the newest recorded pack-state stamp to /hail/recorder/progress every 20 ms (a lockstep
+second, and the newest recorded pack-state stamp to recorder/progress every 20 ms (a lockstep
 sim waits for it rather than outrun a starved recorder). The bag's custom data (metadata.yaml and
 an MCAP metadata record `hail` in every file) carries the run manifest (`hail.manifest`), so a bag
 has its own description; the time base of each topic's stamps (`hail.time.stamps`: sim, wall or
 logger, as the contract says); and, from the first demand or pack state received, the wall time of
 sim time 0 (`hail.time.sim_zero_wall_ns` = receipt time - stamp, late by the transport latency).
 It is ready once its first diagnostics status (`hail_recorder: bag`, state recording) is out. The
-/hail/recorder/close service (the last step of the supervisor's shutdown sequence) closes the bag
-and ends the process, as SIGINT/SIGTERM do.
+recorder/close service (the last step of the supervisor's shutdown sequence) closes the bag and
+ends the process, as SIGINT/SIGTERM do.
+
+It records its own namespace's topics (/hail, or `-r __ns:=NS`) and the global /diagnostics and
+/clock, under their fully qualified names (`/rig2/sim/pack_state`); the namespace goes into the
+bag's metadata too (`hail.namespace`), for the report. In a domain shared with another rig the
+global two carry both rigs' messages: a HAIL status names its namespace (contract.NAMESPACE_KEY).
 """
 
 from __future__ import annotations
@@ -32,8 +37,8 @@ from hail_hw_bridge.cdr import decode_battery_loop
 from hail_msgs_py import contract, convert
 from hail_msgs_py import records as r
 from hail_msgs_py.manifest import load_manifest
-from hail_msgs_py.ros import (Param, RecordPublisher, declare_parameters, init, parse_node_args, qos_profile,
-                              shutdown_exceptions)
+from hail_msgs_py.ros import (Param, RecordPublisher, check_namespace, declare_parameters, init,
+                              parse_node_args, qos_profile, shutdown_exceptions)
 
 from .bag import SegmentedBagWriter
 
@@ -73,7 +78,7 @@ def main(argv=None) -> int:
     rclpy = init(full)
     from rclpy.node import Node
 
-    node = Node(contract.RECORDER_NODE)
+    node = Node(contract.RECORDER_NODE, namespace=contract.DEFAULT_NAMESPACE)
     p = declare_parameters(node, PARAMETERS)
     bag_path, segment_s, keys = p['bag_path'], p['segment_s'], list(p['topics'])
     log = node.get_logger()
@@ -84,13 +89,16 @@ def main(argv=None) -> int:
         unknown = [k for k in keys if k not in contract.TOPICS]
         if unknown:
             raise ValueError(f'unknown topic keys in parameter topics: {unknown}')
+        names = {k: node.resolve_topic_name(contract.TOPICS[k].name) for k in keys}  # fully qualified
         custom = {'hail.software_version': software_version(),
-                  'hail.recorded_topics': ','.join(contract.TOPICS[k].name for k in keys),
+                  'hail.namespace': node.get_namespace(),
+                  'hail.recorded_topics': ','.join(names.values()),
                   'hail.time.log_time': 'wall',
-                  'hail.time.stamps': json.dumps({contract.TOPICS[k].name: contract.STAMP_BASE[k]
-                                                  for k in keys})}
+                  'hail.time.stamps': json.dumps({names[k]: contract.STAMP_BASE[k] for k in keys})}
         if p['manifest']:  # validated: a bag never carries a manifest that does not load
-            custom['hail.manifest'] = load_manifest(p['manifest']).model_dump_json()
+            manifest = load_manifest(p['manifest'])
+            check_namespace(node, manifest)
+            custom['hail.manifest'] = manifest.model_dump_json()
         custom.update(load_custom_data(p['custom_data_file']))
         writer = SegmentedBagWriter(bag_path, segment_s=segment_s, custom_data=custom)
     except (ValueError, OSError) as e:
@@ -102,17 +110,17 @@ def main(argv=None) -> int:
     received = {k: 0 for k in keys}
     sim_zero = []  # the wall time of sim time 0, from the first demand or pack state
     closed_reported = [0]
-    # the newest pack-state stamp written, for the lockstep sim's pacing (/hail/recorder/progress)
+    # the newest pack-state stamp written, for the lockstep sim's pacing (recorder/progress)
     newest_state_ns, published_ns = [-1], [-1]
 
     def make_cb(key):
-        spec = contract.TOPICS[key]
+        name = names[key]
         is_state = key == 'sim_pack_state'
         maps_time = key in ('sim_pack_state', 'pack_current_demand')
 
         def cb(raw: bytes):
             now = time.time_ns()
-            writer.write(spec.name, now, raw)
+            writer.write(name, now, raw)
             received[key] += 1
             if is_state:
                 newest_state_ns[0] = max(newest_state_ns[0], decode_battery_loop(raw)[0])
@@ -127,7 +135,7 @@ def main(argv=None) -> int:
     subs = []
     for k in keys:
         spec = contract.TOPICS[k]
-        writer.add_topic(spec.name, spec.msg_type, spec.qos)
+        writer.add_topic(names[k], spec.msg_type, spec.qos)
         # a deep reader queue: a burst while a segment closes must wait, not be dropped
         qos = qos_profile(contract.QosSpec(spec.qos.reliable, spec.qos.transient_local,
                                            max(spec.qos.depth, 2000)))
@@ -146,7 +154,7 @@ def main(argv=None) -> int:
     def publish_diagnostics():
         entry = r.StatusEntry(r.Level.OK, f'{contract.RECORDER_NODE}: bag', f'recording to {bag_path}',
                               'rosbags-mcap',
-                              tuple((contract.TOPICS[k].name, str(n)) for k, n in received.items())
+                              tuple((names[k], str(n)) for k, n in received.items())
                               + (('segments_closed', str(writer.segments_closed)),))
         diag.publish(r.DiagnosticsReport(time.time_ns(), (entry,)))
 
