@@ -193,9 +193,9 @@ def test_recorder_node_records_every_message_and_metadata(rclpy_node, node_proce
     assert custom['hail.software_version'] == '0.1.0'
     # log times are wall time; the first demand (stamp 0) mapped sim time 0 onto the wall clock
     stamps = json.loads(custom['hail.time.stamps'])
-    assert stamps[DEMAND.name] == 'sim' and stamps['/hail/supervisor/events'] == 'wall'
+    assert stamps[DEMAND_NAME] == 'sim' and stamps['/hail/supervisor/events'] == 'wall'
     zero = int(custom['hail.time.sim_zero_wall_ns'])
-    first_log_time = next(t for topic, _, t, _ in msgs if topic == DEMAND.name)
+    first_log_time = next(t for topic, _, t, _ in msgs if topic == DEMAND_NAME)
     assert zero == first_log_time and abs(zero - time.time_ns()) < 300e9
     assert 'bag closed' in rec.output()
 

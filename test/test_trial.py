@@ -297,7 +297,9 @@ def test_a_bridge_shut_down_from_elsewhere_is_a_safe_stop(node_process, tmp_path
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
     out = tmp_path / 'run'
-    proc = hail_trial(node_process, out, '--bench', 'emulated', '--duration', '120')
+    # in the test's domain (a trial leases its own by default), so this process can reach it
+    proc = hail_trial(node_process, out, '--bench', 'emulated', '--duration', '120',
+                      '--domain', os.environ['ROS_DOMAIN_ID'])
     wait_until(lambda: sim_started(out), 120, 'the sim to start')
     cli = rclpy_node.create_client(ChangeState, '/hail/hail_bridge/change_state')
     assert cli.wait_for_service(timeout_sec=10)
