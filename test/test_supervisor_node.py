@@ -33,7 +33,9 @@ def start_pure_trial(node_process, tmp_path, manifest, sim_params=()):
     sup = node_process(python_module('hail_supervisor.supervisor_node', '--ros-args',
                                      '-p', f'manifest:={manifest}'), name='supervisor')
     sup.wait_for_output('supervisor.start', 30)
-    sim = start_sim(node_process, tmp_path, None, *sim_params, manifest=manifest)
+    # as hail trial starts it: running only once the recorder and the supervisor hear it (a 5 s
+    # asap run ends in a fraction of a second: its last report must find the supervisor matched)
+    sim = start_sim(node_process, tmp_path, None, 'min_state_subscribers:=2', *sim_params, manifest=manifest)
     return bag, rec, sup, sim
 
 

@@ -435,9 +435,11 @@ class SimNode:
         self.driver.prepare(executor)
         self.log.info(f'readers matched: running ({self.timing})')
         self.driver.run(executor)
-        # let the last messages reach their readers before the participant disappears
+        # let the last messages reach their readers before the participant disappears (the
+        # supervisor ends the trial on the last diagnostics report: on a loaded machine 2 s was
+        # not always enough)
         for pub in self.pub.values():
-            pub.publisher.wait_for_all_acked(Duration(seconds=2.0))
+            pub.publisher.wait_for_all_acked(Duration(seconds=10.0))
 
     def on_interrupt(self) -> int:
         if not self.done.is_set():

@@ -86,6 +86,7 @@ class RunState:
 
 
 RECORDER_LEAD_PERIODS = 2000
+SIM_END_GRACE_S = 15.0  # the sim has exited: time for the supervisor to end the trial
 
 
 class TrialError(RuntimeError):
@@ -379,6 +380,7 @@ class TrialRunner:
                 self.bar = tqdm(total=round(self.duration), unit='sim s', desc=self.manifest.trial.name,
                                 dynamic_ncols=True)
             sup = self.procs['supervisor']
+            ended_at = None  # when the sim process was first seen ended
             last_post = ''
             while sup.poll() is None:
                 executor.spin_once(timeout_sec=0.1)
@@ -389,6 +391,17 @@ class TrialRunner:
                     # died before its first period (bad start): nothing will end the trial otherwise
                     raise TrialError(f'the sim exited with {sim.poll()} before starting: '
                                      f'{sim.output_tail(2)}')
+                if sim.poll() in (0, 3):
+                    # it ended and said so on /diagnostics, which starts the supervisor's shutdown
+                    # sequence; should that report not arrive, the trial must still end
+                    ended_at = ended_at or time.monotonic()
+                    if time.monotonic() - ended_at > SIM_END_GRACE_S and not self.reason:
+                        self.reason = (f'the sim exited (code {sim.poll()}) but its last report did not '
+                                       f'reach the supervisor within {SIM_END_GRACE_S:g} s: safe stop')
+                        self._say(self.reason)
+                        self._safe_stop(executor, node)
+                else:
+                    ended_at = None
                 if self.bar is not None:
                     n = min(round(self.state.sim_time_s), self.bar.total)
                     post = (f'SOC {self.state.soc:.4f} P {self.state.power_w:.1f} W '
