@@ -143,3 +143,12 @@ def QList(dim: str):  # noqa: N802
             return [float(x) for x in v]
         return list_to_si(v, _d)
     return Annotated[list[float], BeforeValidator(check), SIUnit(dim)]
+
+
+def exact_ns(seconds: float, what: str) -> int:
+    """``seconds`` as a whole number of nanoseconds (sim time is ``k * h`` in exact integer ns), or
+    a ValueError naming ``what``. One function for the sim loop and the run manifest's timing."""
+    ns = round(seconds * 1e9)
+    if ns <= 0 or abs(ns - seconds * 1e9) > 1e-3:
+        raise ValueError(f'{what} = {seconds!r} s is not a whole number of nanoseconds')
+    return int(ns)

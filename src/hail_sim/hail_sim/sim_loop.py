@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from hail_msgs_py import records as r
+from hail_msgs_py.units import exact_ns
 
 from .kernel_common import ST_SOC_STOP
 from .plant_base import PlantBase, SimulationError, Snapshot
@@ -55,13 +56,6 @@ FINISH_TEXT = {
 
 class LoopProtocolError(RuntimeError):
     """A reply that cannot belong to this loop (a future stamp, a bad voltage)."""
-
-
-def exact_ns(seconds: float, what: str) -> int:
-    ns = round(seconds * 1e9)
-    if ns <= 0 or abs(ns - seconds * 1e9) > 1e-3:
-        raise ValueError(f'{what} = {seconds!r} s is not a whole number of nanoseconds')
-    return int(ns)
 
 
 class SimLoop:

@@ -31,7 +31,7 @@ from hail_msgs_py.manifest import (
     TrialSpec,
 )
 from hail_msgs_py.snapshot import config_hash
-from hail_msgs_py.units import unit_of
+from hail_msgs_py.units import exact_ns, unit_of
 from hail_sim.battery import load_cell_parameters
 from hail_sim.config import load_trial
 
@@ -48,14 +48,6 @@ def software_versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[name] = 'not installed'
     return out
-
-
-def exact_ns(seconds: float, what: str) -> int:
-    """``seconds`` as a whole number of nanoseconds, or a ConfigError naming ``what``."""
-    ns = round(seconds * 1e9)
-    if ns <= 0 or abs(ns - seconds * 1e9) > 1e-3:
-        raise ConfigError(f'{what} = {seconds!r} s is not a whole number of nanoseconds')
-    return int(ns)
 
 
 def resolve_limits(trial) -> tuple[LimitsConfig, dict[str, LimitSpec]]:
