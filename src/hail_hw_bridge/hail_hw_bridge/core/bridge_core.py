@@ -253,6 +253,7 @@ class BridgeCore:
             try:
                 self.session.write(stamp_ns, load_a)
                 m, raw_t = self.session.read()
+                self.session.sample_supply(stamp_ns)
             except InstrumentError as exc:
                 return self._io_failed(stamp_ns, demand_a, exc)
             return self._judge(stamp_ns, demand_a, test_a, load_a, m, raw_t)
@@ -279,6 +280,7 @@ class BridgeCore:
                 cmds.append(cmd)
             try:
                 readings = self.session.play_block([load_a for _, load_a in cmds], dt_s)
+                self.session.sample_supply(demands[-1][0])
             except InstrumentError as exc:
                 return [self._io_failed(st, d, exc) for st, d in demands]
             out = []
@@ -327,7 +329,10 @@ class BridgeCore:
         chain, session = self.chain, self.session
         temp = chain.temperature(raw_t)
         v_raw, i_load = m.voltage_v, m.current_a
-        i_test = (i_load - session.supply_current_a) if not math.isnan(i_load) else test_a
+        # pack = load - supply: the load's measured current, or (no readback: the analog path)
+        # its command, which it holds in CC; the supply's measured (sample_supply), which is less
+        # than its CC setting once it droops in CV at the top of a charge
+        i_test = (load_a if math.isnan(i_load) else i_load) - session.supply_current_a
         v_filt = chain.median.update(v_raw)
         health, reason = chain.judge(temp, v_raw, load_a, i_load, session.has_temperature,
                                      stamp_ns, raw_t)

@@ -96,6 +96,9 @@ def _said(key: str, value) -> str:
     return f'{key} {value}'
 
 
+SUPPLY_SAMPLE_NS = 500_000_000   # the supply's current is sampled every 0.5 s of sim time
+
+
 class InstrumentSession:
     def __init__(self, inst: Instruments, settings: CoreSettings):
         self.inst = inst
@@ -104,7 +107,10 @@ class InstrumentSession:
         self.readback: dict[str, dict] = {}
         # the backstops each instrument does not have or cannot read back: key -> why
         self.unavailable: dict[str, dict[str, str]] = {}
+        # the supply's output current: its CC setting until measured, then measured in the demand
+        # path every SUPPLY_SAMPLE_NS of sim time (:meth:`sample_supply`)
         self.supply_current_a = settings.supply_limits.current_a if settings.supply_limits else 0.0
+        self.supply_sample_k = -1     # the SUPPLY_SAMPLE_NS slot of sim time last sampled in
         self.n_steps = 0
         self.n_errors = 0
         self.logger_count = 0
@@ -257,6 +263,23 @@ class InstrumentSession:
         self.n_steps += 1
         return m, t
 
+    def sample_supply(self, stamp_ns: int) -> None:
+        """The supply's output current, measured once in each SUPPLY_SAMPLE_NS of sim time (the
+        first exchange of the slot). The pack current is the load's minus the supply's, and a
+        supply near its set voltage (CV, drooping) gives less than its CC setting: at the top of a
+        charge, what reaches the pack is what the supply's measured current says. On sim time so
+        a lockstep run (hundreds of times faster than the wall) samples it as often as a realtime
+        one, and a resumed run on the same slots as the run it continues."""
+        sup = self.inst.supply
+        k = stamp_ns // SUPPLY_SAMPLE_NS
+        if sup is None or k == self.supply_sample_k:
+            return
+        try:
+            self.supply_current_a = sup.measure().current_a
+        except InstrumentError as exc:
+            raise exc.naming('supply') from exc
+        self.supply_sample_k = k
+
     @property
     def plays_blocks(self) -> bool:
         return bool(getattr(self.inst.load, 'buffered', False)) and not self.s.lockstep
@@ -290,8 +313,8 @@ class InstrumentSession:
 
     # ------------------------------------------------------------------ low rate
     def poll(self) -> str | None:
-        """The load input still on, the error queues empty, the supply still on (and its
-        current, the command path's offset, measured): the reason it is not, or None."""
+        """The load input still on, the error queues empty, the supply still on: the reason it
+        is not, or None."""
         load, sup = self.inst.load, self.inst.supply
         try:
             if not load.input_state():
@@ -306,7 +329,6 @@ class InstrumentSession:
             try:
                 if not sup.output_state():
                     return 'supply: output turned off by the instrument (OVP?)'
-                self.supply_current_a = sup.measure().current_a
             except InstrumentError as exc:
                 raise exc.naming('supply') from exc
         return None
@@ -352,7 +374,8 @@ class InstrumentSession:
                 emulator = self.inst.control.get_state()
             except Exception as exc:  # noqa: BLE001 - InstrumentError or a bad blob
                 raise RuntimeError(f'emulator state: {exc}') from exc
-        return {'supply_current_a': self.supply_current_a, 'n_steps': self.n_steps,
+        return {'supply_current_a': self.supply_current_a, 'supply_sample_k': self.supply_sample_k,
+                'n_steps': self.n_steps,
                 'n_errors': self.n_errors, 'logger_count': self.logger_count,
                 'emulator': emulator}
 
@@ -370,5 +393,6 @@ class InstrumentSession:
 
     def set_state(self, st: dict) -> None:
         self.supply_current_a = float(st['supply_current_a'])
+        self.supply_sample_k = int(st.get('supply_sample_k', -1))
         self.n_steps, self.n_errors = int(st['n_steps']), int(st['n_errors'])
         self.logger_count = int(st['logger_count'])
