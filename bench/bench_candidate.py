@@ -1,12 +1,17 @@
 """Issue 18's full sequence on the emulated bench (figures in bench/README.md, "Candidate packs").
 
-    python bench/bench_candidate.py [out dir]   # default a fresh temporary folder
+    python bench/bench_candidate.py [out dir] [--standard | --characterization RUN_DIR]
 
-1. characterization: `hail protocol` on an emulated bench whose test cell is the hidden
-   nmc3ah_synthetic (a copy of emulated.yaml with `test_cell:`, as test/test_candidate_fit.py),
-   lockstep, from the emulator's SOC 0.85 down to about 0.13 at 1C in six steps, each with a 10 s
-   1C pulse and rests, then a charge at the bench's 1.4 A (no CV hold: fit.py's docstring);
-2. `hail fit` its bag (--soc0 0.85, --capacity-ah 3.0: the run has no full charge);
+1. characterization on an emulated bench whose test cell is the hidden nmc3ah_synthetic (a copy
+   of emulated.yaml with `test_cell:`, as test/test_candidate_fit.py), lockstep:
+   - default (quick, about 3 min): `hail protocol` from the emulator's SOC 0.85 down to about 0.13
+     at 1C in six steps, each with a 10 s 1C pulse and rests, then a charge at the bench's 1.4 A
+     (no CV hold);
+   - `--standard`: `hail characterize` (CC-CV to full, the pseudo-OCV at C/3 down and up with a CV
+     hold, four pulses at SOC steps, 300 s rests; about 60 min here);
+   - `--characterization RUN_DIR`: a `hail characterize` run already made (step 1 skipped);
+2. `hail fit` its bag (quick: --soc0 0.85, --capacity-ah 3.0, the run has no full charge; standard:
+   SOC from the end of the CV hold, the capacity from the C/3 discharge);
 3. the fitted cell against the hidden one on a held-out mission profile: the LWV survey mission's
    first hour, the sim's pack current (averaged plant, pure) per cell, scaled by the cells'
    capacity ratio (the same C-rate) and, as a harder case, scaled to take the hidden cell from
@@ -20,6 +25,7 @@ Each command runs as a user would; wall times and figures are printed and writte
 <out>/figures.json.
 """
 
+import argparse
 import json
 import subprocess
 import sys
@@ -33,6 +39,7 @@ import yaml
 from hail_msgs_py.configio import read_yaml, resolve_config
 
 HIDDEN = 'nmc3ah_synthetic'
+STANDARD = ('--rate', 'C/3', '--pulses', 4, '--rest-s', 300)
 PROTOCOL = ('[Discharge at 1C for 10 s; Rest for 60 s; Discharge at 1C for 420 s; Rest for 180 s] * 6; '
             'Charge at 1.4 A for 600 s; Rest for 240 s')
 EMULATOR_SOC0 = 0.85
@@ -66,22 +73,31 @@ def held_out_currents() -> tuple[np.ndarray, float, dict]:
                                      'sim_cell': m.sim_pack.cell}
 
 
-def main(out: Path) -> dict:
+def main(out: Path, standard: bool = False, characterization: Path | None = None) -> dict:
     from hail_sim.battery import load_cell_parameters
     from hail_supervisor.fit import held_out_error
     out.mkdir(parents=True, exist_ok=True)
-    fig = {'protocol': PROTOCOL, 'hidden_cell': HIDDEN}
+    standard = standard or characterization is not None
+    fig = {'protocol': ('hail characterize ' + ' '.join(map(str, STANDARD))) if standard else PROTOCOL,
+           'hidden_cell': HIDDEN}
 
     d = read_yaml(resolve_config('emulated', 'benches'))
     d.update(name='emulated_nmc3ah', test_cell=HIDDEN)
     bench = out / 'emulated_nmc3ah.yaml'
     bench.write_text(yaml.safe_dump(d))
 
-    char = out / 'characterization'
-    fig['protocol_wall_s'] = hail('protocol', bench, PROTOCOL, '--out', char, '--no-progress')
+    char = characterization or out / 'characterization'
+    if characterization is not None:
+        fig['characterization'] = str(characterization)
+    elif standard:
+        fig['protocol_wall_s'] = hail('characterize', bench, *STANDARD, '--out', char, '--no-progress',
+                                      timeout=3 * 3600)
+    else:
+        fig['protocol_wall_s'] = hail('protocol', bench, PROTOCOL, '--out', char, '--no-progress')
     fitted = out / 'nmc3ah_fit.yaml'
-    fig['fit_wall_s'] = hail('fit', char, '--soc0', EMULATOR_SOC0, '--capacity-ah', 3.0, '--name',
-                             'nmc3ah_fit', '--out', fitted)
+    # the standard run starts full (its CV hold) and measures its capacity (its C/3 discharge)
+    soc = () if standard else ('--soc0', EMULATOR_SOC0, '--capacity-ah', 3.0)
+    fig['fit_wall_s'] = hail('fit', char, *soc, '--name', 'nmc3ah_fit', '--out', fitted)
     header = fitted.read_text().split('kind: cell')[0]
     print(header)
     fig['fit_residual_all_rms_mV'] = float(header.split('#   all')[1].split()[1])
@@ -137,4 +153,11 @@ def main(out: Path) -> dict:
 
 
 if __name__ == '__main__':
-    main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path(tempfile.mkdtemp(prefix='hail-candidate-')))
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('out', nargs='?', type=Path, help='output folder (default a fresh temporary one)')
+    how = ap.add_mutually_exclusive_group()
+    how.add_argument('--standard', action='store_true', help='characterize with `hail characterize`')
+    how.add_argument('--characterization', type=Path, metavar='RUN_DIR',
+                     help='fit this `hail characterize` run instead of running one')
+    a = ap.parse_args()
+    main(a.out or Path(tempfile.mkdtemp(prefix='hail-candidate-')), a.standard, a.characterization)

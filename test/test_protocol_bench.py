@@ -14,6 +14,9 @@ import sys
 import numpy as np
 import pytest
 
+import yaml
+
+from hail_msgs_py.configio import read_yaml, resolve_config
 from hail_msgs_py.manifest import load_manifest
 from hail_supervisor.report import load_bag_series
 
@@ -96,3 +99,42 @@ def test_a_charge_the_bench_cannot_source_is_refused_before_anything_starts(node
     assert ("step 2 'Charge at 2 A until 4.2 V': 2 A a cell (2 A for the pack); bench emulated can "
             "source 1.4 A (1.4 A a cell)") in proc.output_tail()
     assert not out.exists()
+
+
+
+@pytest.mark.timeout(600)
+def test_cc_cv_charge_ends_on_the_current_the_pack_really_carried(node_process, tmp_path):
+    """CC-CV charge to full (#18: `hail characterize`'s first two steps; 2200 s on the pack model,
+    test_protocol_grammar.closed_loop, to SOC 0.993) of the 3 Ah NMC-like cell, whose OCV above
+    SOC 0.983 is above 4.17 V. There the emulated supply (21.0 V) droops
+    in CV and gives less than its 3 A, so the pack gets less than the load's command says. The
+    bridge's pack current is the load's command minus the supply's measured current: the
+    independent logger agrees with it (no logger_mismatch, which stopped `hail characterize`
+    before), the hold ends on the current the pack really carried, and the bag's charge is what
+    the emulator's own SOC says moved, while the demands' would not be."""
+    d = read_yaml(resolve_config('emulated', 'benches'))
+    d.update(name='emulated_nmc3ah', test_cell='nmc3ah_synthetic')
+    bench = tmp_path / 'emulated_nmc3ah.yaml'
+    bench.write_text(yaml.safe_dump(d))
+    out = tmp_path / 'run'
+    proc = node_process([sys.executable, '-m', 'hail_supervisor.cli', 'protocol', str(bench),
+                         'Charge at 1.4 A until 4.2 V; Hold at 4.2 V until C/50', '--out', str(out),
+                         '--no-progress'], name='hail-protocol')
+    assert proc.wait_exit(560) == 0, proc.output_tail()
+    run = json.loads((out / 'run.json').read_text())
+    assert run['outcome'] == 'complete', run['reason']
+    cc, cv = run['sim']['protocol']
+    assert cc['ended'].endswith('>= 4.2 V'), cc
+    assert cv['ended'].endswith('<= 0.06 A'), cv
+    m = load_manifest(out)
+    s = load_bag_series(out / 'bag', m.ros.namespace, m.run_id)
+    T = m.timing.io_period_s
+    i_meas, i_dem = s['i_measured'], s['i_demand']
+    assert -0.06 <= i_meas[-1] < 0
+    bag_c = float(np.sum(i_meas) * T)
+    emu = emulator_pack(out)
+    moved_c = (EMULATOR_SOC0 - emu['pack']['soc']) * 3.0 * 3600.0
+    assert moved_c == pytest.approx(bag_c - i_meas[-1] * T, abs=0.5), (moved_c, bag_c)  # of some 1700 C
+    # the supply's CV took over: the demands alone overstate the charge
+    assert float(np.sum(i_dem) * T) < bag_c - 20.0, (float(np.sum(i_dem) * T), bag_c)
+    assert emu['pack']['soc'] > 0.99
