@@ -448,14 +448,15 @@ def test_dropped_load_link_is_not_called_safe_and_is_retried(core, emu):
     assert emu.load_state()[:3] == (False, 0.0, 0.0)
 
 
-def test_pack_current_follows_a_supply_drooping_in_cv(tmp_path):
+def test_the_load_takes_what_a_supply_drooping_in_cv_really_gives(tmp_path):
     """At the top of a charge the supply (21.0 V, CV with a 50 mOhm droop) gives less than its
-    3 A setting, so the pack gets less charge than the load's command says, or discharges. The
-    analog 6060B has no current readback: the bridge's pack current is the load's command minus
-    the supply's measured current (sampled every 0.5 s of sim time), and it must be what the
-    emulator's pack really carried, not the commanded charge."""
+    3 A setting. Pack current = load - supply, so a load commanded "the pack's share + 3 A" would
+    discharge the pack when the sim asks for a charge (and during a rest). The bridge measures the
+    supply's current every 0.5 s of sim time and offsets the load by that: the pack gets the
+    charge asked, and the pack current it reports (the analog 6060B has no current readback: the
+    load's command minus the supply's measured current) is what the emulator's pack carried."""
     ready = tmp_path / 'ready.json'
-    with EmulatorProcess(['--lockstep', '--ready-file', str(ready), '--soc', '1.0']) as e:
+    with EmulatorProcess(['--lockstep', '--ready-file', str(ready), '--soc', '0.99']) as e:
         bench = load_bench('emulated')
         inst = build_instruments(bench, json.loads(ready.read_text()), lockstep=True)
         c = BridgeCore(CoreSettings.from_bench(bench, 0.1, lockstep=True), PackScaling(7, 111), inst)
@@ -464,13 +465,14 @@ def test_pack_current_follows_a_supply_drooping_in_cv(tmp_path):
             c.activate()
             stamp = 10**9
             for k in range(30):                       # 3 s at 0.1 s: six supply samples
-                s = c.step(stamp + k * 100_000_000, -111.0 * 0.5)   # charge 0.5 A a string
+                s = c.step(stamp + k * 100_000_000, -111.0 * 0.2)   # charge 0.2 A a string
             st = e.pack_state()
             assert c.trip is None
-            assert st['i_supply'] < 2.5, st          # the supply is in CV, drooping
-            assert s.test_cmd_a == pytest.approx(-0.5) and s.load_cmd_a == pytest.approx(2.5)
-            assert st['i_pack'] > 0.3, st            # so the pack discharges instead
-            # within the supply's drift over one sample interval (0.5 s), not the 0.5 A charge
+            assert st['i_supply'] < 2.0, st          # the supply is in CV, drooping
+            assert s.test_cmd_a == pytest.approx(-0.2)
+            # within the supply's drift over one sample interval (0.5 s)
+            assert s.load_cmd_a == pytest.approx(st['i_supply'] - 0.2, abs=0.02), (s, st)
+            assert st['i_pack'] == pytest.approx(-0.2, abs=0.02), st
             assert s.i_test == pytest.approx(st['i_pack'], abs=0.02), (s, st)
             assert s.i_sim == pytest.approx(111.0 * s.i_test)
         finally:

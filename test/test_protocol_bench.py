@@ -18,6 +18,7 @@ import yaml
 
 from hail_msgs_py.configio import read_yaml, resolve_config
 from hail_msgs_py.manifest import load_manifest
+from hail_supervisor.bag import read_bag
 from hail_supervisor.report import load_bag_series
 
 CAPACITY_AH = 7232.36 / 3600.0     # cgr18650a, a cell (the emulated bench's 5s1p)
@@ -102,39 +103,52 @@ def test_a_charge_the_bench_cannot_source_is_refused_before_anything_starts(node
 
 
 
+def bridge_supply_currents(bag) -> list[float]:
+    """The supply currents the bridge measured, from its diagnostics in the bag."""
+    out = []
+    for topic, _, _, msg in read_bag(bag):
+        if topic == '/diagnostics':
+            for st in msg.status:
+                vals = {kv.key: kv.value for kv in st.values}
+                if 'supply_current_a' in vals:
+                    out.append(float(vals['supply_current_a']))
+    return out
+
+
 @pytest.mark.timeout(600)
-def test_cc_cv_charge_ends_on_the_current_the_pack_really_carried(node_process, tmp_path):
-    """CC-CV charge to full (#18: `hail characterize`'s first two steps; 2200 s on the pack model,
-    test_protocol_grammar.closed_loop, to SOC 0.993) of the 3 Ah NMC-like cell, whose OCV above
-    SOC 0.983 is above 4.17 V. There the emulated supply (21.0 V) droops
-    in CV and gives less than its 3 A, so the pack gets less than the load's command says. The
-    bridge's pack current is the load's command minus the supply's measured current: the
-    independent logger agrees with it (no logger_mismatch, which stopped `hail characterize`
-    before), the hold ends on the current the pack really carried, and the bag's charge is what
-    the emulator's own SOC says moved, while the demands' would not be."""
+def test_cc_cv_charge_to_full_and_a_rest_carry_what_was_asked(node_process, tmp_path):
+    """CC-CV charge to full (#18: `hail characterize`'s first steps; the hold 2200 s on the pack
+    model, test_protocol_grammar.closed_loop, to SOC 0.993) of the 3 Ah NMC-like cell, whose OCV
+    above SOC 0.983 is above 4.17 V. There the emulated supply (21.0 V) droops in CV and gives
+    less than its 3 A. The bridge measures it and offsets the load by what it really gives, and
+    reports the pack current as the load's command minus it (the analog 6060B has no current
+    readback): the independent logger agrees (no logger_mismatch, which stopped `hail
+    characterize` before), the hold ends on the current the pack really carried, the rest after
+    it is a rest (it discharged 0.27 A while the load was offset by the 3 A setting), and the
+    bag's charge is what the emulator's own SOC says moved."""
     d = read_yaml(resolve_config('emulated', 'benches'))
     d.update(name='emulated_nmc3ah', test_cell='nmc3ah_synthetic')
     bench = tmp_path / 'emulated_nmc3ah.yaml'
     bench.write_text(yaml.safe_dump(d))
     out = tmp_path / 'run'
     proc = node_process([sys.executable, '-m', 'hail_supervisor.cli', 'protocol', str(bench),
-                         'Charge at 1.4 A until 4.2 V; Hold at 4.2 V until C/50', '--out', str(out),
-                         '--no-progress'], name='hail-protocol')
+                         'Charge at 1.4 A until 4.2 V; Hold at 4.2 V until C/50; Rest for 60 s',
+                         '--out', str(out), '--no-progress'], name='hail-protocol')
     assert proc.wait_exit(560) == 0, proc.output_tail()
     run = json.loads((out / 'run.json').read_text())
     assert run['outcome'] == 'complete', run['reason']
-    cc, cv = run['sim']['protocol']
+    cc, cv, rest = run['sim']['protocol']
     assert cc['ended'].endswith('>= 4.2 V'), cc
     assert cv['ended'].endswith('<= 0.06 A'), cv
+    assert abs(rest['charge_c']) < 0.5, rest            # 0.27 A x 60 s = 16 C before
+    supply = bridge_supply_currents(out / 'bag')
+    assert max(supply) == pytest.approx(3.0, abs=1e-6) and min(supply) < 2.0, (min(supply), max(supply))
     m = load_manifest(out)
     s = load_bag_series(out / 'bag', m.ros.namespace, m.run_id)
     T = m.timing.io_period_s
-    i_meas, i_dem = s['i_measured'], s['i_demand']
-    assert -0.06 <= i_meas[-1] < 0
+    i_meas = s['i_measured']
     bag_c = float(np.sum(i_meas) * T)
     emu = emulator_pack(out)
     moved_c = (EMULATOR_SOC0 - emu['pack']['soc']) * 3.0 * 3600.0
     assert moved_c == pytest.approx(bag_c - i_meas[-1] * T, abs=0.5), (moved_c, bag_c)  # of some 1700 C
-    # the supply's CV took over: the demands alone overstate the charge
-    assert float(np.sum(i_dem) * T) < bag_c - 20.0, (float(np.sum(i_dem) * T), bag_c)
     assert emu['pack']['soc'] > 0.99

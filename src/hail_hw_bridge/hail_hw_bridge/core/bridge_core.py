@@ -91,7 +91,7 @@ class BridgeCore:
         self.logger_dropped = 0                    # samples from before sim time 0
 
     def _new_chain(self) -> SafetyChain:
-        return SafetyChain(self.s, self.session.supply_current_a, self.period_ns)
+        return SafetyChain(self.s, self.session.supply_setting_a, self.period_ns)
 
     # ------------------------------------------------------------------ the state (its owner)
     @property
@@ -253,7 +253,7 @@ class BridgeCore:
             try:
                 self.session.write(stamp_ns, load_a)
                 m, raw_t = self.session.read()
-                self.session.sample_supply(stamp_ns)
+                self._sample_supply(stamp_ns)
             except InstrumentError as exc:
                 return self._io_failed(stamp_ns, demand_a, exc)
             return self._judge(stamp_ns, demand_a, test_a, load_a, m, raw_t)
@@ -280,7 +280,7 @@ class BridgeCore:
                 cmds.append(cmd)
             try:
                 readings = self.session.play_block([load_a for _, load_a in cmds], dt_s)
-                self.session.sample_supply(demands[-1][0])
+                self._sample_supply(demands[-1][0])
             except InstrumentError as exc:
                 return [self._io_failed(st, d, exc) for st, d in demands]
             out = []
@@ -291,6 +291,14 @@ class BridgeCore:
                 else:
                     out.append(self._judge(stamp_ns, demand_a, test_a, load_a, m, raw_t))
             return out
+
+    def _sample_supply(self, stamp_ns: int) -> None:
+        """The supply's measured current (every 0.5 s of sim time) becomes the command path's
+        offset: the load takes the pack's share on top of what the supply really gives, so a
+        rest is a rest and a charge the charge asked for when the supply droops in CV (at the
+        top of a charge it gives less than its CC setting)."""
+        self.session.sample_supply(stamp_ns)
+        self.chain.command.supply_offset_a = self.session.supply_current_a
 
     def _command(self, stamp_ns: int, demand_a: float, now: int) -> tuple[float, float] | None:
         """The checks before any I/O and the command (test-pack current, load command); None:
@@ -403,6 +411,7 @@ class BridgeCore:
             self._last_stamp = None if st['last_stamp'] is None else int(st['last_stamp'])
             self.last = None if st['last'] is None else BridgeSample(**st['last'])
             self.session.set_state(st)
+            self.chain.command.supply_offset_a = self.session.supply_current_a
             self._event(f'restored: continuing after the demand at {self._last_stamp} ns')
 
     def check_watchdog(self) -> Trip | None:

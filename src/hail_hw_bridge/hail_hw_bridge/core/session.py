@@ -109,7 +109,8 @@ class InstrumentSession:
         self.unavailable: dict[str, dict[str, str]] = {}
         # the supply's output current: its CC setting until measured, then measured in the demand
         # path every SUPPLY_SAMPLE_NS of sim time (:meth:`sample_supply`)
-        self.supply_current_a = settings.supply_limits.current_a if settings.supply_limits else 0.0
+        self.supply_setting_a = settings.supply_limits.current_a if settings.supply_limits else 0.0
+        self.supply_current_a = self.supply_setting_a
         self.supply_sample_k = -1     # the SUPPLY_SAMPLE_NS slot of sim time last sampled in
         self.n_steps = 0
         self.n_errors = 0
@@ -126,6 +127,7 @@ class InstrumentSession:
         """Identify the instruments, the supply off first (it may still be on from a crash),
         then write and read back the limits."""
         load, sup = self.inst.load, self.inst.supply
+        self.supply_current_a, self.supply_sample_k = self.supply_setting_a, -1   # a new session
         self.idn['load'] = load.identify()
         if sup is not None:
             self.idn['supply'] = sup.identify()
