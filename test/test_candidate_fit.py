@@ -16,7 +16,7 @@ import yaml
 
 from hail_msgs_py.configio import ConfigError, read_yaml, resolve_config
 from hail_sim.battery import load_cell_parameters
-from hail_supervisor.fit import held_out_error
+from hail_supervisor.fit import capacity_steps, held_out_error
 
 HIDDEN = 'nmc3ah_synthetic'
 # three SOC steps down at 1C, each with a 10 s 1C pulse and rests, then a charge at the bench's
@@ -103,3 +103,26 @@ def test_a_sim_cell_other_than_the_test_cell_needs_the_trials_word(tmp_path):
     # no bench, no test cell: nothing to say
     assert resolve_run(_trial(tmp_path, cell='cgr18650a_testpack'), bench='none').sim_pack.cell == \
         'cgr18650a_testpack'
+
+
+def test_the_capacity_of_hail_characterize_is_its_discharge_after_the_first_hold():
+    """`hail characterize`: CC-CV, rest, the C/3 discharge to 3 V, rest, the charge back and a
+    second hold, then the pulses (some also ending at 3 V). The capacity is the first discharge
+    to 3 V after a full cell, from the hold just before it; SOC is anchored at the last hold."""
+    def st(k, text, start, end, ended):
+        return {'step': k, 'text': text, 'start_s': start, 'end_s': end, 'ended': ended}
+    done = [st(1, 'Charge at 1.4 A until 4.2 V', 0, 849, '4.2000 V (read 4.1997 V) >= 4.2 V'),
+            st(2, 'Hold at 4.2 V until C/50', 849, 1916, '|-0.0596| A <= 0.06 A'),
+            st(3, 'Rest for 300 s', 1916, 2216, '300 s'),
+            st(4, 'Discharge at C/3 until 3 V', 2216, 12699, '3.0000 V (read 3.0013 V) <= 3 V'),
+            st(6, 'Charge at C/3 until 4.2 V', 12999, 23324, '4.2000 V (read 4.1997 V) >= 4.2 V'),
+            st(7, 'Hold at 4.2 V until C/50', 23324, 24263, '|-0.0599| A <= 0.06 A'),
+            st(9, 'Discharge at 1C for 10 s', 24563, 24573, '10 s'),
+            st(23, 'Discharge at C/2 for 1440 s or until 3 V', 31023, 32100,
+               '3.0000 V (read 3.0011 V) <= 3 V')]
+    holds = [done[1], done[5]]
+    hold, dis = capacity_steps(done, holds, 3.0)
+    assert (hold['step'], dis['step']) == (2, 4)
+    assert capacity_steps(done, holds[1:], 3.0)[1]['step'] == 23   # a run that starts at its second hold
+    assert capacity_steps(done[:4], [], 3.0) is None                # no full cell: --capacity-ah
+    assert capacity_steps(done[:3], holds[:1], 3.0) is None         # never discharged to 3 V

@@ -16,13 +16,13 @@ The form is the cell configs' only one, ``a exp(b s) + c + d s + e s^2 + f s^3``
 
 SOC: 1 at the end of the run's last CV hold at the cell's rated maximum (a full cell), counted from
 there by the recorded current over the capacity; or, given ``--soc0``, that SOC at the run's start
-(the emulated bench starts its pack at hail-bench's --soc, 0.85: a short run needs no full charge,
-whose CV taper in fast lockstep outruns the supervisor's logger cross-check window).
-The capacity cannot come from the voltage fit
+(the emulated bench starts its pack at hail-bench's --soc, 0.85: a short run needs no full
+charge). The capacity cannot come from the voltage fit
 (any capacity rescales SOC affinely, which the OCV and R, C functions absorb exactly): it is the
-charge of the run's discharge from full to the rated minimum (the characterization's pseudo-OCV
-step, the capacity at that rate) or, for a run without one, the ``--capacity-ah`` given (the
-datasheet's nominal).
+charge of the run's first discharge from a full cell (the end of a CV hold, not necessarily the
+last: `hail characterize` discharges after its first) to the rated minimum (the
+characterization's pseudo-OCV step, the capacity at that rate) or, for a run without one, the
+``--capacity-ah`` given (the datasheet's nominal).
 
 Confidence: one standard deviation of each fitted quantity from the Jacobian at the solution,
 (J^T J)^-1 s^2 with s^2 the residual variance; the residuals of successive periods are correlated
@@ -87,6 +87,17 @@ def _step_kind(text: str) -> str:
     return word
 
 
+def capacity_steps(done: list[dict], holds: list[dict], v_min: float) -> tuple[dict, dict] | None:
+    """The steps the capacity is measured over: the first discharge that ended at the rated
+    minimum after a full cell, and the hold that made the cell full just before it (``done``,
+    ``holds``: the run's step records). `hail characterize` discharges after its first hold and
+    anchors SOC at its last."""
+    pairs = [(h, st) for h in holds for st in done
+             if st['start_s'] >= h['end_s'] - 1e-6 and st['text'].lower().startswith('discharge')
+             and st['ended'].endswith(f'{v_min:g} V')]
+    return min(pairs, key=lambda hs: (hs[1]['start_s'], -hs[0]['end_s'])) if pairs else None
+
+
 def load_fit_data(run_dir: str | Path, capacity_ah: float | None = None,
                   soc0: float | None = None) -> FitData:
     """The test pack's record of protocol run ``run_dir`` per cell, its SOC anchored and counted."""
@@ -122,16 +133,16 @@ def load_fit_data(run_dir: str | Path, capacity_ah: float | None = None,
         t_full = holds[-1]['end_s']
         k_full = int(np.searchsorted(t, t_full - 1e-6))
         anchor = f"SOC 1 at the end of step {holds[-1]['step']} '{holds[-1]['text']}' ({t_full:.0f} s)"
-    # the capacity: a discharge from that full cell to the rated minimum, or the given one
-    full_discharge = [st for st in done if soc0 is None and st['start_s'] >= t_full - 1e-6
-                      and st['text'].lower().startswith('discharge') and st['ended'].endswith(f'{v_min:g} V')]
+    full_discharge = capacity_steps(done, holds if soc0 is None else [], v_min)
     if capacity_ah is not None:
         capacity_c, cap_src = capacity_ah * 3600.0, f'given: {capacity_ah:g} Ah (--capacity-ah)'
     elif full_discharge:
-        st = full_discharge[0]
+        h, st = full_discharge
+        k_from = int(np.searchsorted(t, h['end_s'] - 1e-6))
         k_end = int(np.searchsorted(t, st['end_s'] - 1e-6))
-        capacity_c = float(q[k_end] - q[k_full])
-        cap_src = f"measured: the charge from full to {v_min:g} V by step {st['step']} '{st['text']}'"
+        capacity_c = float(q[k_end] - q[k_from])
+        cap_src = (f"measured: the charge from full (the end of step {h['step']}) to {v_min:g} V by "
+                   f"step {st['step']} '{st['text']}'")
     else:
         raise ValueError(f'{run_dir}: no discharge from full to {v_min:g} V in the run: give the '
                          f'capacity (--capacity-ah, the datasheet\'s nominal)')
