@@ -42,7 +42,8 @@ def test_discharge_rest_charge_to_a_voltage_and_hold(node_process, tmp_path):
     run = json.loads((out / 'run.json').read_text())
     assert run['outcome'] == 'complete' and 'protocol complete: 4 steps' in run['reason'], run['reason']
     steps = run['sim']['protocol']
-    assert [s['ended'].split()[-2:] for s in steps] == [['120', 's'], ['60', 's'], ['4.2', 'V'], ['30', 's']]
+    assert [s['ended'].split()[-1] for s in steps] == ['s', 's', 'margin)', 's']
+    assert steps[2]['ended'].endswith('>= 4.195 V (the rated 4.2 V less the 5 mV margin)')
     # the bag: demands at the steps' currents, every one answered, the raw pack voltage inside
     # the cell's 3.0-4.2 V though the reading the protocol ends on lags 7 periods
     m = load_manifest(out)
@@ -138,7 +139,7 @@ def test_cc_cv_charge_to_full_and_a_rest_carry_what_was_asked(node_process, tmp_
     run = json.loads((out / 'run.json').read_text())
     assert run['outcome'] == 'complete', run['reason']
     cc, cv, rest = run['sim']['protocol']
-    assert cc['ended'].endswith('>= 4.2 V'), cc
+    assert cc['ended'].endswith('>= 4.195 V (the rated 4.2 V less the 5 mV margin)'), cc
     assert cv['ended'].endswith('<= 0.06 A'), cv
     assert abs(rest['charge_c']) < 0.5, rest            # 0.27 A x 60 s = 16 C before
     supply = bridge_supply_currents(out / 'bag')

@@ -131,22 +131,25 @@ def test_capacity_and_cccv_on_the_pack_model_stay_inside_the_cell_limits():
         'cgr18650a', 'Discharge at 1C until 3.0 V; Rest for 60 s; Charge at C/2 until 4.2 V; '
         'Hold at 4.2 V until C/50', soc=0.85)
     s = run.summary()
-    assert [r['ended'].split()[-2:] for r in s] == [['3', 'V'], ['60', 's'], ['4.2', 'V'], ['0.04018', 'A']]
+    ends = [r['ended'] for r in s]
+    assert ends[0].endswith('<= 3 V') and ends[1] == '60 s' and ends[3].endswith('<= 0.04018 A'), ends
+    assert ends[2].endswith('>= 4.195 V (the rated 4.2 V less the 5 mV margin)'), ends
     # the charge the steps counted is the charge the pack moved
     assert sum(r['charge_c'] for r in s) == pytest.approx(moved, rel=1e-9)
     # the raw voltage (what the supervisor and the bridge's limits judge) never crosses the cell's
-    # 3.0-4.2 V although the reading lags 7 periods: the extrapolated end and the hold's margin
+    # 3.0-4.2 V although the reading lags 7 periods: the extrapolated end and the margin of the
+    # charge's end and the hold (4.19999 V a cell with the charge ended at the rating)
     raw = [t[2] for t in trace]
-    assert 3.0 < min(raw) < 3.006 and 4.1995 < max(raw) <= 4.2
+    assert 3.0 < min(raw) < 3.006 and 4.195 < max(raw) < 4.1985
     cc = [t for t in trace if t[0] == 0]
     assert all(t[1] == pytest.approx(2.009, abs=1e-3) for t in cc)
     hold = [t for t in trace if t[0] == 3]
     assert hold[-1][2] == pytest.approx(4.2 - 0.005, abs=0.001) and abs(hold[-1][1]) <= 2.009 / 50 + 1e-9
     assert all(t[1] == 0.0 for t in trace if t[0] == 1)
-    # 1C from SOC 0.85 to 3.0 V: 1.613 Ah; back up: CC 1.634 Ah, CV 0.264 Ah
+    # 1C from SOC 0.85 to 3.0 V: 1.613 Ah; back up: CC 1.623 Ah, CV 0.274 Ah
     assert s[0]['charge_ah'] == pytest.approx(1.6133, abs=0.002)
-    assert s[2]['charge_ah'] == pytest.approx(-1.6337, abs=0.002)
-    assert s[3]['charge_ah'] == pytest.approx(-0.2637, abs=0.003)
+    assert s[2]['charge_ah'] == pytest.approx(-1.6234, abs=0.002)
+    assert s[3]['charge_ah'] == pytest.approx(-0.2740, abs=0.003)
 
 
 def test_the_cv_hold_is_stable_with_a_resistance_up_to_four_times_the_assumed():
@@ -174,15 +177,16 @@ def test_a_cell_the_sim_does_not_use_and_a_parallel_pack():
 
 def test_a_fast_cc_charge_hands_over_to_the_hold_under_the_limit_at_the_default_period():
     # 1.4 A (0.7C) until 4.2 V then a hold at 4.2 V: at 1 s the lagged hold lets the voltage ring
-    # 2 mV over the cell's 4.2 V (the supervisor would stop it); at the default 0.2 s it stays under
+    # 2 mV over the cell's 4.2 V (the supervisor would stop it); at the default 0.2 s it stays
+    # 3 mV under (0.02 mV with the charge ended at the rating rather than at the hold's margin)
     from hail_supervisor.protocols import DEFAULT_PERIOD_S
     text = 'Discharge at 1C for 120 s; Rest for 60 s; Charge at 1.4 A until 4.2 V; Hold at 4.2 V for 60 s'
     peak = {}
     for period in (1.0, DEFAULT_PERIOD_S):
         run, _, _, trace = closed_loop('cgr18650a', text, soc=0.85, period_s=period)
-        assert [r['ended'].split()[-1] for r in run.summary()] == ['s', 's', 'V', 's']
+        assert [r['ended'].split()[-1] for r in run.summary()] == ['s', 's', 'margin)', 's']
         peak[period] = max(t[2] for t in trace)
-    assert peak[1.0] > 4.201 and 4.1995 < peak[DEFAULT_PERIOD_S] <= 4.2
+    assert peak[1.0] > 4.201 and 4.195 < peak[DEFAULT_PERIOD_S] < 4.198
 
 
 def test_the_characterization_is_a_protocol_of_the_cell_on_the_bench(tmp_path):

@@ -43,7 +43,10 @@ import math
 import re
 from dataclasses import dataclass, field
 
-CV_MARGIN_V = 0.005          # a hold at the cell's rated maximum regulates this far below it (cell)
+# a hold at the cell's rated maximum regulates this far below it, and a charge to it ends there
+# (cell): the current the hold starts from keeps the raw voltage rising while the lagged loop
+# takes it down (the supervisor's limit is at the rating)
+CV_MARGIN_V = 0.005
 CV_SETTLED_V = 0.005         # a hold's current condition counts once it is within this of its voltage
 
 _TIME_UNITS = {'s': 1.0, 'sec': 1.0, 'secs': 1.0, 'second': 1.0, 'seconds': 1.0,
@@ -372,7 +375,10 @@ class ProtocolRun:
     (the slope's readings still from the step before); its time always is. A hold regulates at its
     voltage, but at most ``CV_MARGIN_V`` below the cell's rated maximum (the supervisor's limit
     there): the lagged loop's settling after a CC charge overshoots by up to 0.5 mV for some 30
-    periods at a 1 s period, which a limit at the rating would trip on."""
+    periods at a 1 s period, which a limit at the rating would trip on. A charge to the rated
+    maximum ends at that margin too: ended at the rating, the hold took over with the raw voltage
+    0.02 mV under it on the pack model and over it on the emulated bench (the C/3 charge of
+    `hail characterize`, the logger reading 4.2002 V a cell)."""
 
     steps: tuple[Step, ...]
     pack: CellPack
@@ -432,9 +438,15 @@ class ProtocolRun:
         for u in s.until:
             if s.kind in ('discharge', 'charge'):
                 v = self._predicted()
-                if (v <= u.value) if s.kind == 'discharge' else (v >= u.value):
-                    op = '<=' if s.kind == 'discharge' else '>='
-                    return f'{v:.4f} V (read {v_cell:.4f} V) {op} {u.value:g} V'
+                if s.kind == 'discharge':
+                    if v <= u.value:
+                        return f'{v:.4f} V (read {v_cell:.4f} V) <= {u.value:g} V'
+                    continue
+                end = min(u.value, self.pack.v_max - CV_MARGIN_V)
+                if v >= end:
+                    return (f'{v:.4f} V (read {v_cell:.4f} V) >= {end:g} V' if end == u.value else
+                            f'{v:.4f} V (read {v_cell:.4f} V) >= {end:g} V (the rated {u.value:g} V '
+                            f'less the {CV_MARGIN_V * 1e3:g} mV margin)')
             elif abs(v_cell - self.hold_target(s)) <= CV_SETTLED_V:
                 i_end = u.value * (self.pack.capacity_ah if u.unit == 'C' else 1.0)
                 if abs(i_cell) <= i_end:
