@@ -79,9 +79,11 @@ def test_four_cell_bench_trial_is_as_right_as_the_five_cell_one(node_process, tm
 
 def test_four_cell_supervisor_trips_on_a_cell_over_its_limit(node_process, tmp_path):
     """+2 V on the 4-cell pack: above the supply's 16.8 V the supply stops sourcing, the pack carries
-    the load's 3 A and reads about 17.06 V, 4.27 V a cell: the supervisor's per-cell limit fires
-    (the bench's own limit is set above it here, 17.2 V, so only the supervisor can see it; over 5
-    cells the same voltage would be 3.41 V a cell)."""
+    the load's 3 A of the supply's share and reads about 17.06 V, 4.27 V a cell, until the bridge's
+    next supply sample (every 0.5 s of sim time) takes that share off the load: then about 18.07 V,
+    4.52 V a cell. The supervisor's per-cell limit fires on either (the fault's wall-clock
+    injection decides which; the bench's own limit is set above them here, 17.2 V, so only the
+    supervisor can see it; over 5 cells the same voltages would be 3.41 and 3.61 V a cell)."""
     out = tmp_path / 'run'
     proc = hail_trial(node_process, out, four_cell_bench(tmp_path, fault_high_v=17.2), duration='60')
     wait_until(lambda: sim_started(out), 120, 'the sim to start')
@@ -91,4 +93,4 @@ def test_four_cell_supervisor_trips_on_a_cell_over_its_limit(node_process, tmp_p
     assert gone and run['outcome'] == 'failed'
     cell = [e for e in run['events'] if e[1] == 'limit.cell_voltage']
     assert cell and 'above 4.2 V' in cell[0][2], run['events']
-    assert float(cell[0][2].split('cell voltage ')[1].split(' V')[0]) == pytest.approx(4.27, abs=0.03)
+    assert 4.24 < float(cell[0][2].split('cell voltage ')[1].split(' V')[0]) < 4.55, cell
