@@ -8,7 +8,7 @@
      at 1C in six steps, each with a 10 s 1C pulse and rests, then a charge at the bench's 1.4 A
      (no CV hold);
    - `--standard`: `hail characterize` (CC-CV to full, the pseudo-OCV at C/3 down and up with a CV
-     hold, four pulses at SOC steps, 300 s rests; about 60 min here);
+     hold, four pulses at SOC steps, 300 s rests; about 16 min here);
    - `--characterization RUN_DIR`: a `hail characterize` run already made (step 1 skipped);
 2. `hail fit` its bag (quick: --soc0 0.85, --capacity-ah 3.0, the run has no full charge; standard:
    SOC from the end of the CV hold, the capacity from the C/3 discharge);
