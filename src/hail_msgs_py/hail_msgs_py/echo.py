@@ -34,7 +34,7 @@ def _resolve(names: list[str], namespace: str = DEFAULT_NAMESPACE) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .ros import create_record_subscription, init, shutdown_exceptions
+    from .ros import create_record_subscription, ended_by_signal, init
     rclpy = init(argv if argv is None else ['hail-echo', *argv])
     from rclpy.utilities import remove_ros_args
     args_in = remove_ros_args(sys.argv if argv is None else ['hail-echo', *argv])[1:]
@@ -71,8 +71,11 @@ def main(argv: list[str] | None = None) -> int:
     subs = [create_record_subscription(node, k, make_cb(k)) for k in keys]
     try:
         rclpy.spin(node)
-    except shutdown_exceptions():
-        pass
+    except BaseException as exc:
+        # a signal before spin() made its executor shuts the context down under it: spin raises
+        # RCLError "the given context is not valid" (seen in CI), a clean exit all the same
+        if not ended_by_signal(exc, node.context):
+            raise
     finally:
         del subs
         node.destroy_node()
