@@ -444,9 +444,10 @@ class ProtocolRun:
                     continue
                 end = min(u.value, self.pack.v_max - CV_MARGIN_V)
                 if v >= end:
-                    return (f'{v:.4f} V (read {v_cell:.4f} V) >= {end:g} V' if end == u.value else
-                            f'{v:.4f} V (read {v_cell:.4f} V) >= {end:g} V (the rated {u.value:g} V '
-                            f'less the {CV_MARGIN_V * 1e3:g} mV margin)')
+                    why = f'{v:.4f} V (read {v_cell:.4f} V) >= {end:g} V'
+                    if end != u.value:
+                        why += f' (the rated {u.value:g} V less the {CV_MARGIN_V * 1e3:g} mV margin)'
+                    return why
             elif abs(v_cell - self.hold_target(s)) <= CV_SETTLED_V:
                 i_end = u.value * (self.pack.capacity_ah if u.unit == 'C' else 1.0)
                 if abs(i_cell) <= i_end:
