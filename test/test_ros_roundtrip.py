@@ -2,6 +2,7 @@
 
 import json
 import sys
+import time
 from dataclasses import replace
 
 import pytest
@@ -105,3 +106,20 @@ def test_these_fast_dds_wheels_have_no_dds_security(node_process, ros_env, tmp_p
     proc = node_process([sys.executable, '-c', SECURE_PROBE], name='secure-probe', env=env)
     line = proc.wait_for_output(r'^(CREATED|REFUSED .*)$', 60).group(1)
     assert line.startswith('REFUSED') and "doesn't have the security libraries" in line, line
+
+
+def test_a_late_diagnostics_reader_gets_each_nodes_last_report_only(rclpy_node, node_process):
+    """/diagnostics is transient local: a monitor started mid-trial gets a node's state at once. Its
+    writer keeps the last report only; with five, a late monitor drew a frame from an older report
+    ('running') before it took the newest ('paused') (CI, stop 22)."""
+    pub = RecordPublisher(rclpy_node, 'diagnostics')
+    for state in ('starting', 'running', 'paused'):
+        pub.publish(r.DiagnosticsReport(1, (r.StatusEntry(r.Level.OK, 'hail_sim: loop', state, '',
+                                                          (('state', state),)),)))
+    echo = node_process(python_module('hail_msgs_py.echo', 'diagnostics'), name='hail-echo-late')
+    spin_until(rclpy_node, lambda: pub.subscription_count() > 0, timeout=20, what='the late reader')
+    wait_until(lambda: any(ln.startswith('{') for ln in echo.lines), timeout=20, what='the history')
+    time.sleep(1.0)  # anything older would have come in the same burst
+    got = [json.loads(ln)['record'] for ln in echo.lines if ln.startswith('{')]
+    assert [e['message'] for rec in got for e in rec['entries']] == ['paused']
+    assert echo.stop() == 0

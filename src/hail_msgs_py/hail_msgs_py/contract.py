@@ -58,7 +58,12 @@ PACK_SOURCES = ('sim', 'twin', 'test_pack', 'logger')
 class QosSpec:
     reliable: bool
     transient_local: bool
-    depth: int
+    depth: int  # the readers' history (and the writers', unless writer_depth)
+    # A writer's history where it differs: what a transient-local late joiner is sent.
+    writer_depth: int | None = None
+
+    def for_writer(self) -> 'QosSpec':
+        return QosSpec(self.reliable, self.transient_local, self.writer_depth or self.depth)
 
 
 # Loop messages: nothing may be lost (lockstep waits on every reply, the recorder keeps every
@@ -74,10 +79,13 @@ QOS_TELEMETRY = QosSpec(reliable=True, transient_local=False, depth=5000)
 # Events: late joiners (a monitor started mid-trial, a restarted recorder) get the history.
 QOS_EVENTS = QosSpec(reliable=True, transient_local=True, depth=200)
 # /diagnostics: reliable, and transient local so a late joiner (a monitor started mid-trial) gets
-# every node's last reports at once instead of up to a second later; such a writer still serves
-# the volatile readers ROS tools use. /clock as ROS tools expect it (a reliable writer also serves
-# the best-effort /clock reader of rclpy's TimeSource).
-QOS_DIAGNOSTICS = QosSpec(reliable=True, transient_local=True, depth=5)
+# every node's last report at once instead of up to a second later; such a writer still serves
+# the volatile readers ROS tools use. Each writer keeps only its last report (each report is the
+# node's whole state): with five, a late monitor drew a frame from an older one ('running') before
+# the newest ('paused') was taken. The readers keep several, one per node and to spare. /clock as
+# ROS tools expect it (a reliable writer also serves the best-effort /clock reader of rclpy's
+# TimeSource).
+QOS_DIAGNOSTICS = QosSpec(reliable=True, transient_local=True, depth=5, writer_depth=1)
 # /clock: not rclpy's 10: a lockstep run publishes it every period, several hundred times a wall
 # second; the recorder lost a few at depth 10 and 301 of a 12 h trial's 86 400 at depth 100 on a
 # loaded machine.
@@ -362,7 +370,8 @@ def markdown() -> str:
              '', '| topic | type | publisher | rate | QoS | meaning |', '|---|---|---|---|---|---|']
     for t in TOPICS.values():
         q = ('reliable' if t.qos.reliable else 'best effort') + (
-            ', transient local' if t.qos.transient_local else '') + f', depth {t.qos.depth}'
+            ', transient local' if t.qos.transient_local else '') + f', depth {t.qos.depth}' + (
+            f' (writer {t.qos.writer_depth})' if t.qos.writer_depth else '')
         lines.append(f'| `{t.name}` | `{t.msg_type}` | {t.publisher} | {t.rate} | {q} | {t.description} |')
     lines += ['', '| service | type | server | callers | meaning |', '|---|---|---|---|---|']
     for s in SERVICES.values():

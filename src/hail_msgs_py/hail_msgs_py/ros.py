@@ -37,7 +37,7 @@ class RecordPublisher:
     def __init__(self, node, topic: str | TopicSpec):
         self.spec = _spec(topic)
         self.publisher = node.create_publisher(
-            convert.message_class(self.spec), self.spec.name, qos_profile(self.spec.qos))
+            convert.message_class(self.spec), self.spec.name, qos_profile(self.spec.qos.for_writer()))
         self.topic_name = self.publisher.topic_name
         self.count = 0  # messages published: the report compares them with the bag's
         self._tag = ((NAMESPACE_KEY, node.get_namespace()),) if self.spec.key == 'diagnostics' else None

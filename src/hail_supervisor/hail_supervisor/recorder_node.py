@@ -203,7 +203,7 @@ def main(argv=None) -> int:
     subs = []
     for k in keys:
         spec = contract.TOPICS[k]
-        writer.add_topic(names[k], spec.msg_type, spec.qos)
+        writer.add_topic(names[k], spec.msg_type, spec.qos.for_writer())
         # a deep reader queue: a burst while a segment closes must wait, not be dropped
         qos = qos_profile(contract.QosSpec(spec.qos.reliable, spec.qos.transient_local,
                                            max(spec.qos.depth, 2000)))
