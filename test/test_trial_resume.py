@@ -74,7 +74,10 @@ def test_a_trial_whose_runner_is_killed_resumes_and_ends_as_the_uninterrupted_on
     assert killed['sim']['reason'] == 'interrupted (SIGINT/SIGTERM)'  # the lifeline's SIGTERM
     (rewind,) = run['rewinds']
     assert rewind['kind'] == 'resume' and rewind['snapshot'].startswith('snapshot_')
-    assert 6.0 <= rewind['sim_time_s'] < rewind['reached_sim_s'] <= 20.0
+    # the overlap: what the killed attempt ran after its last snapshot. It can be none: the kill
+    # landed between a snapshot and the next demand (CI on a loaded machine: 8.0 and 8.0)
+    assert 6.0 <= rewind['sim_time_s'] <= rewind['reached_sim_s'] <= 20.0
+    overlap = rewind['reached_sim_s'] > rewind['sim_time_s']
     # the killed sim's own figure (its periods x the I/O period, rounded differently on the way)
     assert rewind['reached_sim_s'] == pytest.approx(killed['sim']['sim_time_s'], abs=1e-9)
     assert rewind['pause_s'] > 0 and rewind['paused_from_utc'] < rewind['paused_to_utc']
@@ -93,7 +96,7 @@ def test_a_trial_whose_runner_is_killed_resumes_and_ends_as_the_uninterrupted_on
     report = json.loads((out / 'report' / 'report.json').read_text())
     assert report['energy']['sim_time_s'] == 20.0
     assert report['recorded_exchanges'] == report['answered_exchanges'] == 2000
-    assert report['rewound_messages'] > 0
+    assert report['rewound_messages'] > 0 or not overlap
     # the last sim and bridge count from the resume: no published figure set against the whole bag
     assert all(c['published'] is None for c in report['messages'] if c['topic'].startswith('/hail/'))
     for table, keys in (('energy', ('E_HAIL_Wh', 'E_Sim_Wh')), ('charge', ('Q_HAIL_C', 'Q_measured_C'))):
