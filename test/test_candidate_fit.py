@@ -16,7 +16,7 @@ import yaml
 
 from hail_msgs_py.configio import ConfigError, read_yaml, resolve_config
 from hail_sim.battery import load_cell_parameters
-from hail_supervisor.fit import capacity_steps, held_out_error
+from hail_supervisor.fit import FitData, capacity_steps, fit_cell, held_out_error, simulate_cell
 
 HIDDEN = 'nmc3ah_synthetic'
 # three SOC steps down at 1C, each with a 10 s 1C pulse and rests, then a charge at the bench's
@@ -126,3 +126,42 @@ def test_the_capacity_of_hail_characterize_is_its_discharge_after_the_first_hold
     assert capacity_steps(done, holds[1:], 3.0)[1]['step'] == 23   # a run that starts at its second hold
     assert capacity_steps(done[:4], [], 3.0) is None                # no full cell: --capacity-ah
     assert capacity_steps(done[:3], holds[:1], 3.0) is None         # never discharged to 3 V
+
+
+def _record_to_empty(cell):
+    """The hidden cell's voltage (the sim's own kernel, 1 s readings) from rest at SOC 0.95 over
+    six [10 s 1C pulse; 120 s rest; 1C for 540 s; 300 s rest] down to SOC 0.03: the range a
+    characterization's capacity discharge covers, with pulses at every step."""
+    from hail_sim.battery import X_SIZE, X_SOC, X_TEMP
+    i, kind = [], []
+    for _ in range(6):
+        for amps, secs, k in ((3.0, 10, 'discharge pulse'), (0.0, 120, 'rest'), (3.0, 540, 'discharge'),
+                              (0.0, 300, 'rest')):
+            i += [amps] * secs
+            kind += [k] * secs
+    i, dt = np.array(i), np.ones(len(i))
+    x = np.zeros(X_SIZE)
+    x[X_SOC], x[X_TEMP] = 0.95, 25.0
+    v = simulate_cell(cell.to_array(), x, i, dt, 25.0)
+    soc = 0.95 - np.concatenate(([0.0], np.cumsum(i * dt)[:-1])) / cell.capacity_c
+    return FitData(np.cumsum(dt) - 1.0, v, i, dt, soc, 25.0, cell.capacity_c, [], np.array(kind),
+                   'given', 'given')
+
+
+def test_a_record_to_empty_fits_the_resistance_knee():
+    """The resistances rise steeply near empty: with a straight R(SOC) a record that reaches
+    there tilted the line (11.8 mV RMS on hail characterize's mid-SOC pulses); each R now has a
+    knee (a exp(-20 s)) when the record goes below SOC 0.2."""
+    hidden = load_cell_parameters(HIDDEN)
+    data = _record_to_empty(hidden)
+    res = fit_cell(data, 'knee_fit', hidden)
+    assert {'r_s.a', 'r_ts.a', 'r_tl.a'} <= set(res.layout.names)
+    rows = {k: rms for k, _, rms, _ in res.residual_table()}
+    print('residual RMS mV:', {k: round(v, 3) for k, v in rows.items()})
+    assert rows['discharge pulse'] < 1.0 and rows['all'] < 1.0  # a straight R: 4.7 and 2.7 mV
+    f = res.cell.functions
+
+    def r_s(fn, s):
+        return fn[0] * np.exp(fn[1] * s) + fn[2] + fn[3] * s
+    for s in (0.1, 0.3, 0.6, 0.9):  # the hidden set's knee has the fit's exponent (-20)
+        assert r_s(f['r_s'], s) == pytest.approx(r_s(hidden.functions['r_s'], s), rel=0.05), s

@@ -9,14 +9,18 @@ fit: the pulse edges give R_s, their relaxations the two RC branches, the slow s
 the open-circuit voltage), all parameters at once.
 
 The form is the cell configs' only one, ``a exp(b s) + c + d s + e s^2 + f s^3`` per function:
-- voc: a, c, d, e, f with b fixed (FIT_VOC_B; a and b together are not identifiable from a record
+- voc: a, c, d, e, f with b fixed (FIT_KNEE_B; a and b together are not identifiable from a record
   that stays above the knee); a only when the record reaches below SOC FIT_KNEE_SOC, else 0;
-- r_s, r_ts, c_ts, r_tl, c_tl: c + d s (a = b = e = f = 0), each through its values at the ends
-  of the record's SOC range (bounded positive there).
+- r_s, r_ts, c_ts, r_tl, c_tl: c + d s (e = f = 0), each through its values at the ends of the
+  record's SOC range (bounded positive there); the three resistances also get a knee, a >= 0 with
+  the same fixed b, when the record reaches below FIT_KNEE_SOC: a cell's resistance rises steeply
+  near empty, and a straight line through a record that reaches there is tilted by it, which put
+  11.8 mV RMS on the mid-SOC pulses of `hail characterize`'s run. The capacitances stay straight
+  (a knee amplitude of either sign could take one negative inside the range).
 
 SOC: 1 at the end of the run's last CV hold at the cell's rated maximum (a full cell), counted from
 there by the recorded current over the capacity; or, given ``--soc0``, that SOC at the run's start
-(the emulated bench starts its pack at hail-bench's --soc, 0.85: a short run needs no full
+(the emulated bench starts its pack at the manifest's emulator.soc, 0.85: a short run needs no full
 charge). The capacity cannot come from the voltage fit
 (any capacity rescales SOC affinely, which the OCV and R, C functions absorb exactly): it is the
 charge of the run's first discharge from a full cell (the end of a CV hold, not necessarily the
@@ -42,8 +46,9 @@ from numba import njit
 from hail_sim.battery import (FUNC_NAMES, SOC_RC_FLOOR, X_SIZE, X_SOC, X_TEMP, CellParameters,
                               cell_advance, cell_voltage)
 
-FIT_VOC_B = -20.0      # the OCV knee's exponent (fixed: see the module docstring)
-FIT_KNEE_SOC = 0.2     # the knee's amplitude is fitted when the record reaches below this SOC
+FIT_KNEE_B = -20.0     # the knees' exponent (fixed: see the module docstring)
+FIT_KNEE_SOC = 0.2     # the knees' amplitudes are fitted when the record reaches below this SOC
+R_KNEE_NAMES = ('r_s', 'r_ts', 'r_tl')
 PULSE_MAX_S = 60.0     # a discharge or charge step this short is a pulse (its own residual row)
 
 
@@ -160,6 +165,7 @@ RC_NAMES = FUNC_NAMES[1:]
 
 @dataclass
 class Layout:
+    """The parameter vector: [voc.a], voc.c..f, each R and C at s_lo and s_hi, [each R's knee]."""
     s_lo: float
     s_hi: float
     knee: bool
@@ -167,16 +173,22 @@ class Layout:
     @property
     def names(self) -> list[str]:
         voc = (['voc.a'] if self.knee else []) + ['voc.c', 'voc.d', 'voc.e', 'voc.f']
-        return voc + [f'{k}@{s}' for k in RC_NAMES for s in ('lo', 'hi')]
+        knees = [f'{k}.a' for k in R_KNEE_NAMES] if self.knee else []
+        return voc + [f'{k}@{s}' for k in RC_NAMES for s in ('lo', 'hi')] + knees
 
     def functions(self, x: np.ndarray) -> dict[str, list[float]]:
         j = 1 if self.knee else 0
         a = x[0] if self.knee else 0.0
-        f = {'voc': [float(a), FIT_VOC_B if self.knee else 0.0, *map(float, x[j:j + 4])]}
+        b = FIT_KNEE_B if self.knee else 0.0
+        f = {'voc': [float(a), b, *map(float, x[j:j + 4])]}
+        n_lin = j + 4 + 2 * len(RC_NAMES)
+        knees = dict(zip(R_KNEE_NAMES, x[n_lin:], strict=True)) if self.knee else {}
         for n_, k in enumerate(RC_NAMES):
+            # lo, hi: the straight part's values at the range's ends; a knee only adds to it
             lo, hi = x[j + 4 + 2 * n_], x[j + 5 + 2 * n_]
             d = (hi - lo) / (self.s_hi - self.s_lo)
-            f[k] = [0.0, 0.0, float(lo - d * self.s_lo), float(d), 0.0, 0.0]
+            ka = float(knees.get(k, 0.0))
+            f[k] = [ka, b if ka else 0.0, float(lo - d * self.s_lo), float(d), 0.0, 0.0]
         return f
 
 
@@ -195,11 +207,14 @@ def _start(data: FitData, layout: Layout) -> tuple[np.ndarray, np.ndarray, np.nd
     cubic = np.linalg.lstsq(np.vander(data.soc[sel], 4, increasing=True), data.v[sel], rcond=None)[0]
     voc = ([-0.1] if layout.knee else []) + list(cubic)
     rc = {'r_s': 0.03, 'r_ts': 0.02, 'c_ts': 1000.0, 'r_tl': 0.02, 'c_tl': 20000.0}
-    x0 = np.array(voc + [rc[k] for k in RC_NAMES for _ in (0, 1)])
+    n_knees = len(R_KNEE_NAMES) if layout.knee else 0
+    x0 = np.array(voc + [rc[k] for k in RC_NAMES for _ in (0, 1)] + [0.01] * n_knees)
     lo = np.array([-5.0] * (1 if layout.knee else 0) + [-np.inf] * 4
-                  + [1e-4 if k.startswith('r') else 10.0 for k in RC_NAMES for _ in (0, 1)])
+                  + [1e-4 if k.startswith('r') else 10.0 for k in RC_NAMES for _ in (0, 1)]
+                  + [0.0] * n_knees)
     hi = np.array([0.0] * (1 if layout.knee else 0) + [np.inf] * 4
-                  + [1.0 if k.startswith('r') else 1e6 for k in RC_NAMES for _ in (0, 1)])
+                  + [1.0 if k.startswith('r') else 1e6 for k in RC_NAMES for _ in (0, 1)]
+                  + [1.0] * n_knees)
     return x0, lo, hi
 
 
