@@ -123,7 +123,9 @@ def main(out: Path, standard: bool = False, characterization: Path | None = None
 
     t = read_yaml(resolve_config(TRIAL, 'trials'))
     t.pop('output', None)
-    t.update(name=f'{TRIAL}_nmc3ah_fit', cell=str(fitted), test_cell=HIDDEN)
+    # the fitted cell's SOC scale is its own: its sim pack starts where the test pack's
+    # open-circuit voltage puts it, as a lab puts a model at a rested cell
+    t.update(name=f'{TRIAL}_nmc3ah_fit', cell=str(fitted), test_cell=HIDDEN, initial_soc_from='test_pack_ocv')
     cand_trial = out / 'candidate_trial.yaml'
     cand_trial.write_text(yaml.safe_dump(t))
     base_run, cand_run = out / 'baseline', out / 'candidate'
@@ -134,11 +136,14 @@ def main(out: Path, standard: bool = False, characterization: Path | None = None
     for name, run in (('baseline', base_run), ('candidate', cand_run)):
         rj = json.loads((run / 'run.json').read_text())
         e = json.loads((run / 'report' / 'report.json').read_text())['energy']
+        sim = json.loads((run / 'results' / 'sim.json').read_text())
         fig[f'{name}_trial'] = {'outcome': rj['outcome'], 'reason': rj.get('reason'),
                                 'E_HAIL_Wh': e['E_HAIL_Wh'], 'E_Sim_Wh': e['E_Sim_Wh'],
-                                'err_HAIL_vs_Sim_pct': e['err_HAIL_vs_Sim_pct']}
+                                'err_HAIL_vs_Sim_pct': e['err_HAIL_vs_Sim_pct'],
+                                'initial_soc': sim.get('initial_soc')}
         print(f"{name} trial: {rj['outcome']} ({rj.get('reason')}); HAIL {e['E_HAIL_Wh']:.4f} Wh, "
-              f"Sim {e['E_Sim_Wh']:.4f} Wh, HAIL vs Sim {e['err_HAIL_vs_Sim_pct']:.4f} %")
+              f"Sim {e['E_Sim_Wh']:.4f} Wh, HAIL vs Sim {e['err_HAIL_vs_Sim_pct']:.4f} %; "
+              f"initial SOC {sim.get('initial_soc')}")
 
     cmp_dir = out / 'compare'
     fig['compare_wall_s'] = hail('compare', base_run, cand_run, '--out', cmp_dir)

@@ -243,3 +243,23 @@ def test_self_discharge_exact_and_internal():
     data['self_discharge_resistance_ohm'] = 0.0
     with pytest.raises(ValidationError, match='self_discharge_resistance_ohm'):
         b.CellParameters(**data)
+
+
+def test_soc_at_ocv_inverts_the_open_circuit_voltage(cgr):
+    """How a lab puts a model at a rested cell (a trial's initial_soc_from: test_pack_ocv)."""
+    for soc in (0.03, 0.2, 0.5, 0.85, 0.999):
+        assert cgr.soc_at_ocv(cgr.ocv(soc)) == pytest.approx(soc, abs=1e-8)
+    assert cgr.soc_at_ocv(3.9019599) == pytest.approx(0.7, abs=1e-6)   # Voc(0.7), seed fig 3.9
+    for v in (cgr.ocv(0.0) - 0.01, 4.25):
+        with pytest.raises(ValueError, match="outside cell cgr18650a's open-circuit range 2.7241 V"):
+            cgr.soc_at_ocv(v)
+
+
+def test_a_trial_started_at_another_soc_is_checked_again():
+    from hail_sim.config import ConfigError, load_trial, with_initial_soc
+    rt = load_trial('uuv_lwv_3kt_hail_demo')
+    at = with_initial_soc(rt, 0.6)
+    assert at.vehicle.pack.initial_soc == 0.6 and rt.vehicle.pack.initial_soc == 0.85
+    assert at.vehicle.pack.init_term_voltage == pytest.approx(rt.cell.ocv(0.6))
+    with pytest.raises(ConfigError, match='pack.soc_threshold must be below pack.initial_soc'):
+        with_initial_soc(rt, 0.1)

@@ -193,6 +193,23 @@ def run(core, n, demand_a=111.0, period_ns=1_000_000):
     return out
 
 
+def test_activation_measures_the_test_packs_open_circuit_voltage(core, emu):
+    """At activation the load's input is on at 0 A and the supply still off: the median of its
+    readings there is the test pack's open-circuit voltage (a trial with initial_soc_from:
+    test_pack_ocv starts its sim pack from it), in the instruments status a cell at a time."""
+    from hail_msgs_py import contract
+    core.configure()
+    assert math.isnan(core.open_circuit_v)
+    before = emu.pack_state()
+    core.activate()
+    assert before['i_pack'] == 0.0 and before['i_supply'] == 0.0   # at rest, the supply off
+    assert core.open_circuit_v == pytest.approx(before['v_term'], abs=0.06)   # the seed's DAQ errors
+    status = next(d for d in core.diagnostics() if d['name'] == contract.BRIDGE_INSTRUMENTS_STATUS)
+    assert float(status['values'][contract.OPEN_CIRCUIT_CELL_KEY]) == pytest.approx(
+        core.open_circuit_v / 5, abs=1e-6)
+    core.deactivate()
+
+
 def test_core_closed_loop_analog_seed_bench(core, emu):
     core.configure()
     assert core.readback['load'] == {'current_range_a': 6.0, 'current_protection_a': 6.6}

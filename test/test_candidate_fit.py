@@ -7,6 +7,7 @@ unless it says `test_cell:`."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -103,6 +104,18 @@ def test_a_sim_cell_other_than_the_test_cell_needs_the_trials_word(tmp_path):
     # no bench, no test cell: nothing to say
     assert resolve_run(_trial(tmp_path, cell='cgr18650a_testpack'), bench='none').sim_pack.cell == \
         'cgr18650a_testpack'
+
+
+def test_a_start_at_the_test_packs_voltage_needs_a_test_pack(tmp_path):
+    """initial_soc_from: test_pack_ocv reads the bench's pack: a pure run is refused, naming it;
+    an unknown source is refused by the trial's own validation."""
+    from hail_supervisor.resolve import resolve_run
+    m = resolve_run(_trial(tmp_path, initial_soc_from='test_pack_ocv'), bench='emulated')
+    assert json.loads(m.model_dump_json())['resolved']['trial']['initial_soc_from'] == 'test_pack_ocv'
+    with pytest.raises(ConfigError, match='initial_soc_from: test_pack_ocv needs a test pack'):
+        resolve_run(_trial(tmp_path, initial_soc_from='test_pack_ocv'), bench='none')
+    with pytest.raises(ConfigError, match='initial_soc_from'):
+        resolve_run(_trial(tmp_path, initial_soc_from='logger'), bench='emulated')
 
 
 def test_the_capacity_of_hail_characterize_is_its_discharge_after_the_first_hold():

@@ -38,6 +38,9 @@ def test_soc_stop_ends_the_trial_once_and_start_soc_is_checked():
     assert m.on_sim_pack(pack(soc=0.2001), 1.0) == []
     ev = m.on_sim_pack(pack(soc=0.1999), 2.0)
     assert [(e.kind, e.action, e.level) for e in ev] == [('soc', Action.END_TRIAL, r.Level.OK)]
+    # a trial that takes its start from the test pack (initial_soc_from: test_pack_ocv) expects none
+    measured = LimitMonitor(LimitsConfig(), test_series=5, check_soc_start=False)
+    assert measured.on_sim_pack(pack(soc=0.6), 0.0) == []
     assert '0.1999' in ev[0].message
     assert m.on_sim_pack(pack(soc=0.19), 3.0) == []  # latched
 
@@ -389,6 +392,22 @@ def test_the_emulator_wires_its_supply_as_the_run_bench_says(tmp_path, edit, con
     assert parse_args(['--manifest', str(manifest)]).supply_connection == connection
     assert parse_args(['--manifest', str(manifest), '--supply-connection',
                        'parallel']).supply_connection == 'parallel'
+
+
+def test_the_emulated_packs_start_state_is_in_the_run_manifest(tmp_path):
+    """The emulated test pack's start SOC and temperature are the record's (manifest.emulator), and
+    hail-bench --manifest starts its pack there: a fit's --soc0 or a check against the emulator's
+    own state reads them from the run, not from hail-bench's defaults."""
+    from hail_hw_bridge.emulator import parse_args
+    from hail_msgs_py.manifest import load_manifest, write_manifest
+    from hail_supervisor.resolve import resolve_run
+    m = resolve_run(TRIAL, bench='emulated')
+    assert (m.emulator.soc, m.emulator.temperature_c) == (0.85, 25.0)
+    m = m.model_copy(update={'emulator': m.emulator.model_copy(update={'soc': 0.6, 'temperature_c': 31.0})})
+    path = write_manifest(tmp_path / 'manifest.json', m)
+    assert load_manifest(path).emulator.soc == 0.6
+    args = parse_args(['--manifest', str(path)])
+    assert (args.soc, args.temperature) == (0.6, 31.0)
 
 
 def test_a_runs_emulator_asks_for_sched_fifo_below_the_sim(tmp_path):

@@ -223,6 +223,37 @@ def test_a_load_left_shorted_is_cleared_before_its_input_goes_on(node_process, t
     assert '"unavailable": {"load": {"undervoltage_v": "no Von' in (out / 'logs' / 'bridge.log').read_text()
 
 
+def test_a_trial_can_start_its_sim_pack_at_the_test_packs_open_circuit_voltage(node_process, tmp_path):
+    """initial_soc_from: test_pack_ocv (a candidate's model started where the real pack is, not at a
+    SOC of its own scale). The emulated pack starts at SOC 0.6 (--emulator-soc: the manifest's
+    emulator.soc), the vehicle says 0.85: the bridge measures the pack's open-circuit voltage at
+    activation, the sim starts where its cell reads it, and the report's Sim starts there too."""
+    t = yaml.safe_load((builtin_config_dir('trials') / f'{TRIAL}.yaml').read_text())
+    t.update(name='ocv_start', initial_soc_from='test_pack_ocv')
+    trial = tmp_path / 'ocv_start.yaml'
+    trial.write_text(yaml.safe_dump(t))
+    out = tmp_path / 'run'
+    proc = node_process([sys.executable, '-m', 'hail_supervisor.cli', 'trial', str(trial), '--out', str(out),
+                         '--fidelity', 'averaged', '--no-progress', '--duration', '5',
+                         '--emulator-soc', '0.6'],
+                        name='hail-trial')
+    assert proc.wait_exit(240) == 0, proc.output_tail()
+    run = json.loads((out / 'run.json').read_text())
+    assert run['outcome'] == 'complete', run['reason']
+    assert json.loads((out / 'manifest.json').read_text())['emulator']['soc'] == 0.6
+    start = run['sim']['initial_soc']
+    assert start['source'] == 'test_pack_ocv' and start['vehicle_soc'] == 0.85
+    assert start['soc'] == pytest.approx(0.6, abs=1e-3)
+    assert not [e for e in run['events'] if 'soc_start' in e[1]]   # a measured start: none expected
+    pack = json.loads((out / 'bench_state.json').read_text())['pack']   # the emulator's own state
+    assert pack['soc'] < 0.6 and run['sim']['soc'] == pytest.approx(pack['soc'], abs=1e-3)
+    # the Sim from the same start: from the vehicle's 0.85 the energies differ by the OCVs' ratio
+    report = out / 'report'
+    assert abs(json.loads((report / 'report.json').read_text())['energy']['err_HAIL_vs_Sim_pct']) < 0.05
+    said = f"The sim pack started at SOC {start['soc']:.4f}, where its cell's"
+    assert said in (report / 'report.md').read_text()
+
+
 def test_ctrl_c_stops_safely_and_still_reports(node_process, tmp_path):
     out = tmp_path / 'run'
     proc = hail_trial(node_process, out, '--bench', 'emulated', '--duration', '120')
@@ -259,6 +290,8 @@ def test_killed_sim_is_restarted_from_its_snapshot_and_the_trial_completes(node_
     run = json.loads((out / 'run.json').read_text())
     assert run['outcome'] == 'complete' and run['restarts'] == 1
     assert run['sim']['resumed_from'] and run['sim']['periods'] == 1200
+    # the restarted sim says where the trial started (the snapshot carries it), not where it resumed
+    assert run['sim']['initial_soc'] == {'source': 'vehicle', 'soc': 0.85}
     from hail_sim.config import load_trial
     from hail_sim.vehicles import make_plant
     from hail_sim.sim_loop import SimLoop

@@ -43,6 +43,11 @@ BRIDGE_TRANSITION_EVENT = f'{BRIDGE_NODE}/transition_event'
 DEFAULT_NAMESPACE = '/hail'
 # A HAIL node's /diagnostics statuses carry this value: the node's namespace (the rig).
 NAMESPACE_KEY = 'namespace'
+# The bridge's instruments status on /diagnostics, and its value that carries the test pack's
+# open-circuit voltage a cell, measured at activation (0 A, before the supply's output): a trial
+# with initial_soc_from: test_pack_ocv starts its sim pack there.
+BRIDGE_INSTRUMENTS_STATUS = f'{BRIDGE_NODE}: instruments'
+OPEN_CIRCUIT_CELL_KEY = 'open_circuit_cell_v'
 
 # Nominal rates. The I/O period is a whole number of plant steps; the trial config sets the real
 # value and these are the defaults.

@@ -95,6 +95,12 @@ class EmulatorSpec(_Strict):
     lockstep: bool = False
     load_leftover: str = Field('fixed', description="the load starts with this function left set by "
                                "a previous user (hail-bench --load-leftover; 'fixed': none)")
+    # the emulated test pack's start: a fit (`hail fit --soc0`) or a check against the emulator's
+    # own state needs it from the record, not from hail-bench's defaults
+    soc: float = Field(0.85, ge=0.0, le=1.0, description="the emulated test pack's SOC at start "
+                       "(hail-bench --soc)")
+    temperature_c: float = Field(25.0, description="its cells' temperature at start (hail-bench "
+                                 "--temperature)")
 
 
 class TrialSpec(_Strict):

@@ -229,6 +229,21 @@ class CellParameters(BaseModel):
         x[X_SOC] = soc
         return float(cell_ocv(self.to_array(), x))
 
+    def soc_at_ocv(self, voltage_v: float) -> float:
+        """The SOC in [0, 1] at which this cell's open-circuit voltage reads ``voltage_v`` (how a
+        lab puts a model at a rested cell); ValueError outside ocv(0)..ocv(1) or where the OCV is
+        not monotonic there."""
+        from scipy.optimize import brentq
+        lo, hi = self.ocv(0.0), self.ocv(1.0)
+        if not lo <= voltage_v <= hi:
+            raise ValueError(f'{voltage_v:.4f} V a cell is outside cell {self.name}\'s open-circuit '
+                             f'range {lo:.4f} V (SOC 0) .. {hi:.4f} V (SOC 1)')
+        grid = np.linspace(0.0, 1.0, 201)
+        if np.any(np.diff([self.ocv(s) for s in grid]) <= 0.0):
+            raise ValueError(f'cell {self.name}: its open-circuit voltage is not monotonic in SOC: '
+                             'no single SOC reads a voltage')
+        return float(brentq(lambda s: self.ocv(s) - voltage_v, 0.0, 1.0, xtol=1e-9))
+
 
 def load_cell_parameters(name_or_path: str | Path) -> CellParameters:
     """Load a cell parameter set: ``"cgr18650a"``, ``"chen2006"`` or a YAML path."""

@@ -578,6 +578,11 @@ class TrialConfig(BaseModel):
     test_cell: str | None = Field(
         None, description="the bench's test cell, where it is not the sim pack's cell (a candidate's "
         'fitted model flown against the cell it models): without it such a trial is refused')
+    initial_soc_from: Literal['vehicle', 'test_pack_ocv'] = Field(
+        'vehicle', description="the sim pack's initial SOC: the vehicle's pack.initial_soc, or (HAIL) "
+        "the SOC at which the sim cell's open-circuit voltage reads the test pack's, measured by the "
+        'bridge at activation (0 A): a candidate\'s fitted model started where the real pack is, '
+        'not at a SOC of its own scale')
     sim: SimSection
     output: OutputSection = OutputSection()
 
@@ -705,6 +710,15 @@ def pack_with_cell(pack: PackConfig, name: str, cell: CellParameters, own: CellP
     if cell.name != own.name:
         fields.update(cell_capacity=cell.capacity_c, init_term_voltage=cell.ocv(pack.initial_soc))
     return fields
+
+
+def with_initial_soc(rt: ResolvedTrial, soc: float) -> ResolvedTrial:
+    """``rt`` with its pack starting at ``soc`` (initial_soc_from: test_pack_ocv), cross-checked
+    again (ConfigError, e.g. a start at or below the mission's soc_stop)."""
+    data = rt.vehicle.model_dump()
+    data['pack'] = {**data['pack'], 'initial_soc': float(soc), 'init_term_voltage': rt.cell.ocv(soc)}
+    vehicle = validate(type(rt.vehicle), data, f'{rt.source}: vehicle (initial SOC {soc:.4f})', {'si': True})
+    return check_trial(rt.trial, vehicle, rt.mission, rt.cell, rt.source)
 
 
 def resolve_trial(trial: TrialConfig, base_dir: Path | None = None, source: str = '<trial>') -> ResolvedTrial:
@@ -848,6 +862,7 @@ __all__ = [
     'trial_from_dict',
     'trial_from_resolved',
     'register_trial_section',
+    'with_initial_soc',
     'switching_step_limit',
     'VEHICLE_KINDS',
     'MISSION_KINDS',

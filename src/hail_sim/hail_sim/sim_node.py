@@ -135,6 +135,14 @@ class SimNode:
                              f'manifest says {m.trial.config_hash} (edited or from another HAIL?)')
         self.store = SnapshotStore(p['snapshot_dir'], keep=p['snapshot_keep']) if p['snapshot_dir'] else None
         self._resume()
+        # the sim pack's start (initial_soc_from): the vehicle's, or the test pack's OCV at the start
+        rt = getattr(self, 'rt', None)   # a protocol run (hail_sim.protocol_node) has no trial
+        self.initial_soc = {'source': 'vehicle' if rt is not None else 'protocol (no sim pack)',
+                            'soc': self.loop.plant.soc if rt is not None else None}
+        self.start_at_test_pack_ocv = (self.hail and not self.resumed_from and rt is not None
+                                       and rt.trial.initial_soc_from == 'test_pack_ocv')
+        if self.resumed_from:   # the trial's start as its first sim recorded it (older snapshots: unknown)
+            self.initial_soc = self.resume_initial_soc or {'source': 'unknown (resumed)', 'soc': None}
         period = self.loop.period_ns * 1e-9
         self.telemetry_every = max(1, round(1.0 / (p['telemetry_rate_hz'] * period)))
         self.after_period_at: int | None = None   # the period of the last after_period()
@@ -234,6 +242,7 @@ class SimNode:
         self.resumed_from = ''
         self.resume_bridge = None  # the bridge state in the snapshot resumed from
         self.resume_held: r.PackFeedback | None = None  # its held reply (a paused snapshot)
+        self.resume_initial_soc: dict | None = None  # the trial's start, as the snapshot recorded it
         if not p['resume_from']:
             return
         path = self.store.latest() if p['resume_from'] == 'latest' and self.store else p['resume_from']
@@ -243,10 +252,51 @@ class SimNode:
         self.loop.restore_arrays(arrays)
         self.resumed_from = str(path)
         self.resume_bridge = read_json_member(arrays, 'bridge_state')
+        self.resume_initial_soc = read_json_member(arrays, 'initial_soc')
         held = read_json_member(arrays, 'held_reply')
         if held is not None:
             held['health'] = r.PackHealth(held['health'])
             self.resume_held = r.PackFeedback(**held)
+
+    def _start_at_test_pack_ocv(self, executor) -> None:
+        """initial_soc_from: test_pack_ocv: the test pack's open-circuit voltage a cell, as the
+        bridge measured it at activation (0 A, before the supply's output; its instruments status on
+        /diagnostics), the SOC where the sim cell's OCV reads it, and the plant rebuilt to start
+        there (its configuration hash stays the manifest's: the trial asked for this start)."""
+        from .config import with_initial_soc
+        from .vehicles import make_plant
+        ns, got = self.node.get_namespace(), []
+
+        def on_diagnostics(rep):
+            for e in rep.entries:
+                value = dict(e.values).get(contract.OPEN_CIRCUIT_CELL_KEY)
+                if e.name == contract.BRIDGE_INSTRUMENTS_STATUS and value and contract.from_namespace(e, ns):
+                    got.append(float(value))
+        sub = create_record_subscription(self.node, 'diagnostics', on_diagnostics)
+        deadline = time.monotonic() + self.p['start_timeout_s']
+        try:
+            while not got:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(
+                        f"initial_soc_from: test_pack_ocv: no open-circuit voltage from the bridge "
+                        f"(its '{contract.BRIDGE_INSTRUMENTS_STATUS}' status, value "
+                        f"{contract.OPEN_CIRCUIT_CELL_KEY}) within {self.p['start_timeout_s']:g} s")
+                executor.spin_once(timeout_sec=0.05)
+        finally:
+            self.node.destroy_subscription(sub)
+        v_cell = got[-1]
+        try:
+            soc = self.rt.cell.soc_at_ocv(v_cell)
+        except ValueError as e:
+            raise ValueError(f'initial_soc_from: test_pack_ocv: the test pack reads {e}') from None
+        rt = with_initial_soc(self.rt, soc)
+        plant = make_plant(rt, self.loop.plant.fidelity)
+        plant.warm()
+        self.loop = SimLoop(plant, hail=self.hail, duration_s=self.manifest.timing.duration_s)
+        self.initial_soc = {'source': 'test_pack_ocv', 'soc': soc, 'open_circuit_cell_v': v_cell,
+                            'vehicle_soc': self.rt.vehicle.pack.initial_soc}
+        self.log.info(f'initial SOC {soc:.5f}: the sim cell {rt.cell.name} at the test pack\'s open-circuit '
+                      f'{v_cell:.5f} V a cell (the vehicle says {self.rt.vehicle.pack.initial_soc:g})')
 
     def _reliable_readers(self, key: str) -> int:
         """Matched readers that must not miss anything: reliable ones, so a best-effort monitor
@@ -321,6 +371,7 @@ class SimNode:
         from hail_msgs_py.snapshot import json_member
 
         arrays = self.loop.state_arrays()
+        arrays['initial_soc'] = json_member(self.initial_soc)   # the trial's start, for a resumed run
         if bridge_state is not None:
             arrays['bridge_state'] = json_member(bridge_state)
         if held_reply is not None:  # paused: the bridge's answer to the pending demand
@@ -388,6 +439,7 @@ class SimNode:
             'wall_s': time.monotonic() - self.wall_start if self.wall_start else 0.0,
             'compile_s': self.compile_s,   # before the run, not in wall_s
             'soc': self.loop.plant.soc,
+            'initial_soc': self.initial_soc,
             'battery_j': e['battery_j'],
             'hail_j': e['hail_j'],
             'twin_j': e['twin_j'],
@@ -496,9 +548,15 @@ class SimNode:
         executor = SingleThreadedExecutor()
         executor.add_node(self.node)
         self._wait_for_readers(executor)
-        self.driver.prepare(executor)
-        self.log.info(f'readers matched: running ({self.timing})')
-        self.driver.run(executor)
+        if self.start_at_test_pack_ocv:
+            try:
+                self._start_at_test_pack_ocv(executor)
+            except (TimeoutError, ValueError) as e:  # ConfigError: below the mission's soc_stop...
+                self.finish(f'start: {e}', failed=True)
+        if not self.done.is_set():
+            self.driver.prepare(executor)
+            self.log.info(f'readers matched: running ({self.timing})')
+            self.driver.run(executor)
         # let the last messages reach their readers before the participant disappears (the
         # supervisor ends the trial on the last diagnostics report: on a loaded machine 2 s was
         # not always enough)

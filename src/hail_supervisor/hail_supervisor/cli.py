@@ -151,6 +151,9 @@ def _run_arguments(t, trial_optional: bool = False) -> None:
     t.add_argument('--emulator-leftover', default='fixed', metavar='FUNCTION',
                    help="emulated bench: the load starts with this function left set by a previous "
                    "user (short, transient, list, battery, ocp; default fixed: none)")
+    t.add_argument('--emulator-soc', type=float, default=0.85, metavar='SOC',
+                   help="emulated bench: the test pack's SOC at start (default 0.85; the run manifest's "
+                   'emulator.soc)')
     t.add_argument('--snapshot-period', type=float, default=0.0, help='sim seconds between snapshots')
     t.add_argument('--overrun-policy', choices=['continue', 'hold', 'trip', 'budget'], default='budget',
                    help='realtime: what a late tick does (default budget: trips only on a hold of '
@@ -219,7 +222,7 @@ def _write_manifest(args) -> int:
                         seed=args.seed, snapshot_period_s=args.snapshot_period,
                         overrun_policy=args.overrun_policy, namespace=args.namespace,
                         domain_id=args.domain, emulator_leftover=args.emulator_leftover,
-                        block_samples=args.block)
+                        emulator_soc=args.emulator_soc, block_samples=args.block)
     except (ValueError, FileNotFoundError) as e:  # ConfigError is a ValueError: named, nothing written
         print(f'hail manifest: {e}', file=sys.stderr)
         return 2

@@ -80,8 +80,8 @@ class RunData:
     def sim(self) -> dict | None:
         """The pure simulation of the run (the report's Sim), computed on first use."""
         if self._sim is None and self.sim_time_s > 0:
-            from .report import pure_simulation
-            self._sim = pure_simulation(self.manifest, self.sim_time_s)
+            from .report import pure_simulation, sim_start_soc
+            self._sim = pure_simulation(self.manifest, self.sim_time_s, sim_start_soc(self.run_json))
         return self._sim
 
 

@@ -105,6 +105,9 @@ class LimitMonitor:
     cfg: LimitsConfig
     test_series: int = 0  # cells in series in the test pack (the run manifest's); 0: no test pack
     watched: tuple[str, ...] = ('sim', 'bridge')  # sources whose silence matters
+    # False: the trial takes its start from the test pack (initial_soc_from: test_pack_ocv), so no
+    # start SOC is expected of it
+    check_soc_start: bool = True
     latched: set[str] = field(default_factory=set)
     last_seen: dict[str, float] = field(default_factory=dict)
     started: dict[str, bool] = field(default_factory=dict)
@@ -114,7 +117,7 @@ class LimitMonitor:
         self._v_high = _Debounce(self.cfg.debounce_samples)
         self._t_high = _Debounce(self.cfg.debounce_samples)
         self._t_warned = False
-        self._soc_checked = False
+        self._soc_checked = not self.check_soc_start
         self._bridge_held_at: float | None = None
         # the loop's test-pack readings (on their sim-time stamps) the logger is compared with,
         # and the logger's samples stamped past the loop's newest reading, waiting for it

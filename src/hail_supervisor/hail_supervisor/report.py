@@ -206,12 +206,22 @@ def run_namespace(run_dir: Path, manifest: RunManifest) -> str:
     return bag_custom_data(run_dir / 'bag').get('hail.namespace') or manifest.ros.namespace
 
 
-def pure_simulation(manifest: RunManifest, duration_s: float) -> dict:
-    """The Sim column: the same trial on the plant's own pack, per I/O period."""
-    from hail_sim.config import trial_from_resolved
+def sim_start_soc(run_json: dict) -> float | None:
+    """The SOC the run's sim pack started from where the trial took it from the test pack
+    (initial_soc_from: test_pack_ocv; the sim's result says which), else None: the vehicle's."""
+    got = (run_json.get('sim') or {}).get('initial_soc') or {}
+    return float(got['soc']) if got.get('source') == 'test_pack_ocv' else None
+
+
+def pure_simulation(manifest: RunManifest, duration_s: float, initial_soc: float | None = None) -> dict:
+    """The Sim column: the same trial on the plant's own pack, per I/O period, from the run's
+    initial SOC (``initial_soc``: where the run's sim started, if not at the vehicle's)."""
+    from hail_sim.config import trial_from_resolved, with_initial_soc
     from hail_sim.vehicles import make_plant
     from hail_sim.sim_loop import SimLoop
     rt = trial_from_resolved(manifest.resolved.model_dump(), manifest.trial.source)
+    if initial_soc is not None:
+        rt = with_initial_soc(rt, initial_soc)
     loop = SimLoop(make_plant(rt, manifest.timing.fidelity), hail=False, duration_s=duration_s)
     col = loop.plant.kernel.COL
     names = ('t', 'v_bat', 'i_bat', 'soc', 'temp_c')
@@ -275,7 +285,7 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
         s['held_periods'] = np.maximum(1, s['held_periods'] // manifest.timing.io_period_ns)
     hold = s['held_periods']
     hail_j = float(np.sum(s['v_hail'] * s['i_demand'] * hold) * period) if len(t) else math.nan
-    sim = pure_simulation(manifest, sim_time) if sim_time > 0 else None
+    sim = pure_simulation(manifest, sim_time, sim_start_soc(run_json)) if sim_time > 0 else None
     log = s['logger'] = s['logger'][s['logger'][:, 0] * 1e-9 <= sim_time]   # the run's only
     test_scale = manifest.test_scale  # power scale test pack -> simulated pack (eq. 2.1/2.2)
     test_series = manifest.test_pack.series if manifest.test_pack else n_sim
@@ -423,6 +433,16 @@ def _fmt(v) -> str:
     return f'{v:.4f}' if isinstance(v, float) else str(v)
 
 
+def _start_text(run_json: dict) -> str:
+    """Where the sim pack started, when not at the vehicle's SOC (the Sim column starts there too)."""
+    got = (run_json.get('sim') or {}).get('initial_soc') or {}
+    if got.get('source') != 'test_pack_ocv':
+        return ''
+    return (f" The sim pack started at SOC {got['soc']:.4f}, where its cell's open-circuit voltage reads "
+            f"the test pack's at activation ({got['open_circuit_cell_v']:.4f} V a cell; the vehicle's "
+            f"initial SOC is {got['vehicle_soc']:g}): the Sim column starts there too.")
+
+
 def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[str], period: float,
               published, counts: list[dict]) -> str:
     held_periods = (run_json.get('sim', {}).get('lateness') or {}).get('held_periods', 0)
@@ -433,7 +453,8 @@ def _markdown(e: dict, q: dict, s: dict, run: dict, run_json: dict, plots: list[
              f"I/O period {period * 1e3:.6g} ms, "
              f"sim time {e['sim_time_s']:.1f} s, restarts: {run_json.get('restarts', 0)}, "
              f"resumes: {run_json.get('resumes', 0)}. "
-             f"Simulated pack {run.get('sim_pack')}, test pack {run.get('test_pack')}.", '',
+             f"Simulated pack {run.get('sim_pack')}, test pack {run.get('test_pack')}."
+             + _start_text(run_json), '',
              *_interruptions(run_json, s['rewound_messages']),
              '## Energy (as seed tables 4.4-4.7)', '',
              '| trial | HAIL [Wh] | logger [Wh] | Sim [Wh] | HAIL vs Sim [%] | logger vs Sim [%] '

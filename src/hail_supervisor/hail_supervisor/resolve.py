@@ -83,7 +83,8 @@ def resolve_run(trial: str | Path, *, bench: str = 'none', timing: str = '', fid
                 seed: int = 1, snapshot_period_s: float = 0.0, overrun_policy: str = 'budget',
                 run_id: str | None = None, namespace: str = DEFAULT_NAMESPACE,
                 domain_id: int | None = None, domain_leased: bool = False,
-                emulator_leftover: str = 'fixed', block_samples: int | None = None) -> RunManifest:
+                emulator_leftover: str = 'fixed', block_samples: int | None = None,
+                emulator_soc: float = 0.85) -> RunManifest:
     """Resolve a run. ``bench``: 'none' (pure), 'emulated' or a bench name/path;
     ``snapshot_period_s`` 0: about 20 snapshots over the run, at least 1 sim second apart;
     ``namespace`` and ``domain_id``: where its nodes run on the ROS graph (``domain_leased``: the
@@ -106,6 +107,10 @@ def resolve_run(trial: str | Path, *, bench: str = 'none', timing: str = '', fid
     timing = timing or ('asap' if pure else 'lockstep')
     bench_spec = test_pack = emulator = None
     if pure:
+        if rt.trial.initial_soc_from == 'test_pack_ocv':
+            raise ConfigError(f'{source}: initial_soc_from: test_pack_ocv needs a test pack (a HAIL '
+                              'run: --bench emulated or a bench config); a pure run starts at the '
+                              "vehicle's pack.initial_soc")
         if timing == 'lockstep':
             raise ConfigError('lockstep needs a bench (--bench emulated or a bench config)')
         if timing not in ('asap', 'realtime'):
@@ -140,10 +145,15 @@ def resolve_run(trial: str | Path, *, bench: str = 'none', timing: str = '', fid
         test_pack = PackSpec(cell=b.test_cell, series=b.test_series, parallel=b.test_parallel)
         if emulated:
             _check_leftover(emulator_leftover, b)
+            if not 0.0 <= emulator_soc <= 1.0:
+                raise ConfigError(f'--emulator-soc {emulator_soc:g}: a SOC is between 0 and 1')
             emulator = EmulatorSpec(imperfections=imperfections, latency_s=latency_s, seed=seed,
-                                    lockstep=timing == 'lockstep', load_leftover=emulator_leftover)
+                                    lockstep=timing == 'lockstep', load_leftover=emulator_leftover,
+                                    soc=emulator_soc)
     if emulator is None and emulator_leftover != 'fixed':
         raise ConfigError(f'--emulator-leftover {emulator_leftover}: needs an emulated bench')
+    if emulator is None and emulator_soc != 0.85:
+        raise ConfigError(f'--emulator-soc {emulator_soc:g}: needs an emulated bench')
     h_ns = exact_ns(rt.step(), 'plant step')
     n_sub = rt.steps_per_period()
     mission_s = float(rt.mission.duration)

@@ -214,6 +214,7 @@ def _manifest_options(m: RunManifest, previous: dict) -> dict:
         'latency': (emu.latency_s if emu else 0.0,),
         'seed': (emu.seed if emu else 1,),
         'emulator_leftover': (emu.load_leftover if emu else 'fixed',),
+        'emulator_soc': (emu.soc if emu else 0.85,),
         'snapshot_period': (m.timing.snapshot_period_s,),
         'overrun_policy': (m.timing.overrun_policy,),
         'block': (m.timing.block_samples,),

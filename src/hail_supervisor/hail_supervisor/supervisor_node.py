@@ -88,7 +88,9 @@ class Supervisor:
         watch = ('sim', 'bridge') if hail else ('sim',)
         self.bridge_node = contract.BRIDGE_NODE if hail else ''
         self.cfg = cfg = limits_of(m)
-        self.monitor = LimitMonitor(cfg, test_series=m.test_pack.series if hail else 0, watched=watch)
+        measured_start = m.resolved.trial.get('initial_soc_from') == 'test_pack_ocv'
+        self.monitor = LimitMonitor(cfg, test_series=m.test_pack.series if hail else 0, watched=watch,
+                                    check_soc_start=not measured_start)
         self.log = node.get_logger()
         self.events = RecordPublisher(node, 'events')
         # latched: the recorder (and a monitor started later) gets it whenever it joins
@@ -199,7 +201,7 @@ class Supervisor:
                 self.sim_finished = True
                 self._event('trial.sim_finished', r.Level.ERROR if failed else r.Level.OK, e.message)
                 self._start_sequence(f'the sim finished: {e.message}', failed=failed)
-            elif e.name == f'{contract.BRIDGE_NODE}: instruments' and e.message.startswith('TRIP '):
+            elif e.name == contract.BRIDGE_INSTRUMENTS_STATUS and e.message.startswith('TRIP '):
                 self.bridge_trip_text = e.message  # 'TRIP <health>: <reason>'
             elif e.name == f'{contract.RECORDER_NODE}: disk' and e.level >= r.Level.ERROR:
                 # the recorder's disk is filling: a safe stop with the reason, before data is lost

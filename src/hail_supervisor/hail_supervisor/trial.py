@@ -120,6 +120,7 @@ class TrialOptions:
     latency_s: float = 0.0  # emulator: GPIB-like latency on the load
     seed: int = 1
     emulator_leftover: str = 'fixed'  # emulator: the load's leftover function (hail-bench --load-leftover)
+    emulator_soc: float = 0.85  # emulator: the test pack's SOC at start (hail-bench --soc)
     snapshot_period_s: float = 0.0
     overrun_policy: str = 'budget'  # realtime: budget | continue | hold | trip (hail_msgs_py.realtime)
     block_samples: int | None = None  # realtime HAIL: periods per demand block (None: the trial's)
@@ -286,7 +287,8 @@ class TrialRunner:
             seed=opts.seed, snapshot_period_s=opts.snapshot_period_s,
             overrun_policy=opts.overrun_policy, namespace=opts.namespace,
             domain_id=self.lease.domain_id, domain_leased=self.lease.leased,
-            emulator_leftover=opts.emulator_leftover, block_samples=opts.block_samples)
+            emulator_leftover=opts.emulator_leftover, emulator_soc=opts.emulator_soc,
+            block_samples=opts.block_samples)
 
     # -- processes -------------------------------------------------------------------------------
     def _start(self, name: str, args: list[str]) -> NodeProcess:
@@ -901,6 +903,7 @@ def main_trial(args, given: dict | None = None) -> int:
     opts = TrialOptions(trial=args.trial, bench=args.bench, timing=args.timing or '', out=args.out,
                         duration_s=args.duration, fidelity=args.fidelity, imperfections=args.imperfections,
                         latency_s=args.latency, seed=args.seed, emulator_leftover=args.emulator_leftover,
+                        emulator_soc=args.emulator_soc,
                         snapshot_period_s=args.snapshot_period, overrun_policy=args.overrun_policy,
                         block_samples=args.block, namespace=args.namespace, domain_id=args.domain,
                         progress=not args.no_progress, report=not args.no_report, inject=tuple(args.inject),

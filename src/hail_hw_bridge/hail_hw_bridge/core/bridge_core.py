@@ -25,6 +25,8 @@ import threading
 import time
 from dataclasses import dataclass
 
+from hail_msgs_py import contract
+
 from ..errors import InstrumentError
 from .authority import DemandAuthority
 from .lifecycle import TRANSITIONS, BridgeState
@@ -89,6 +91,7 @@ class BridgeCore:
         self._sim_zero_first: int | None = None
         self.logger_offset_s: float | None = None
         self.logger_dropped = 0                    # samples from before sim time 0
+        self.open_circuit_v = math.nan             # the test pack at activation (0 A): session.activate
 
     def _new_chain(self) -> SafetyChain:
         return SafetyChain(self.s, self.session.supply_setting_a, self.period_ns)
@@ -148,11 +151,12 @@ class BridgeCore:
                 raise RuntimeError(f'activate from state {self._state.value!r}')
             try:
                 # test-pack current 0: the load takes exactly what the supply will give
-                self.session.activate(self.chain.command.load_command(0.0))
+                at_zero = self.session.activate(self.chain.command.load_command(0.0))
             except InstrumentError as exc:
                 safe = self.safe_state()
                 self._event(f'activate failed: {exc}; {safe.message}')
                 raise
+            self.open_circuit_v = at_zero.voltage_v
             self.chain.arm(self.clock_ns())
             self._last_stamp = None
             self.safe = None        # the load is on: no safe state to report or retry
@@ -494,6 +498,9 @@ class BridgeCore:
             'logger_fault': self.logger_fault, 'logger_faults': str(self.logger_faults),
             'logger_before_sim_zero': str(self.logger_dropped),
         }
+        if self.open_circuit_v == self.open_circuit_v:   # measured at activation (0 A, nothing on)
+            values['open_circuit_v'] = f'{self.open_circuit_v:.6f}'
+            values[contract.OPEN_CIRCUIT_CELL_KEY] = f'{self.open_circuit_v / self.scaling.test_series:.6f}'
         for k, v in self.idn.items():
             values[f'{k}_idn'] = v
         for k, d in self.readback.items():
@@ -505,7 +512,7 @@ class BridgeCore:
         msg = (f'TRIP {self.trip.name}: {self.trip.reason}' if self.trip
                else f'{self._state}' + (f'; logger fault: {self.logger_fault}'
                                         if self.logger_fault else ''))
-        out = [{'level': level, 'name': 'hail_bridge: instruments', 'message': msg,
+        out = [{'level': level, 'name': contract.BRIDGE_INSTRUMENTS_STATUS, 'message': msg,
                 'values': values}]
         safe = self.safe
         if safe is not None:     # the supervisor reads what the bridge confirmed from here

@@ -99,6 +99,9 @@ def _said(key: str, value) -> str:
 SUPPLY_SAMPLE_NS = 500_000_000   # the supply's current is sampled every 0.5 s of sim time
 
 
+OPEN_CIRCUIT_READINGS = 5
+
+
 class InstrumentSession:
     def __init__(self, inst: Instruments, settings: CoreSettings):
         self.inst = inst
@@ -140,9 +143,11 @@ class InstrumentSession:
             self.readback[name] = back.values
             self.unavailable[name] = dict(getattr(back, 'unavailable', {}))
 
-    def activate(self, load_a: float) -> None:
+    def activate(self, load_a: float) -> Measurement:
         """The load's input on at 0 A and measured (the zero-current probe), then at ``load_a``,
-        then the supply's output; each confirmed.
+        then the supply's output; each confirmed. Returns the 0 A reading: nothing flows yet,
+        so its voltage (the median of OPEN_CIRCUIT_READINGS) is the test pack's open-circuit
+        voltage (a trial's sim pack can start from it: the trial key initial_soc_from).
 
         The probe (#14): a function left set that the driver has no command to read back (the
         DL3000's front-panel short, a test mode a manual does not name) sinks at a 0 A set point;
@@ -153,6 +158,9 @@ class InstrumentSession:
         load.set_input(True)
         if not load.input_state():
             raise InstrumentError(f'{load.name}: input did not turn on')
+        # the median of a few: one reading's noise or a glitch is not the pack's state
+        volts = sorted(load.measure().voltage_v for _ in range(OPEN_CIRCUIT_READINGS))
+        at_zero = Measurement(volts[len(volts) // 2])
         probe_a = load.measured_current_a()
         if probe_a == probe_a and abs(probe_a) > self.s.current_abs_tol_a:
             load.set_input(False)
@@ -166,6 +174,7 @@ class InstrumentSession:
             sup.set_output(True)
             if not sup.output_state():
                 raise InstrumentError('supply: output did not turn on')
+        return at_zero
 
     def safe_state(self, window_s: float | None = None,
                    reconnect_first: bool = False) -> SafeStateReport:

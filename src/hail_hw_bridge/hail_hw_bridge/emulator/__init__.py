@@ -57,6 +57,7 @@ def _manifest_defaults(path: str) -> dict:
             'imperfections': emu.imperfections, 'lockstep': emu.lockstep,
             'latency': [f'load={emu.latency_s}'] if emu.latency_s else [],
             'load_leftover': emu.load_leftover, 'load_modules': max(1, load.get('channel', 1)),
+            'soc': emu.soc, 'temperature': emu.temperature_c,
             'realtime_priority': EMULATOR_PRIORITY,
             **persona}
 
