@@ -204,6 +204,9 @@ def test_activation_measures_the_test_packs_open_circuit_voltage(core, emu):
     core.activate()
     assert before['i_pack'] == 0.0 and before['i_supply'] == 0.0   # at rest, the supply off
     assert core.open_circuit_v == pytest.approx(before['v_term'], abs=0.06)   # the seed's DAQ errors
+    # the voltage filter starts from these readings (the pack at rest before the first demand):
+    # one spike among the first loop readings is outvoted, not averaged in
+    assert len(core.median) == 5 and core.median.value == pytest.approx(core.open_circuit_v, abs=1e-12)
     status = next(d for d in core.diagnostics() if d['name'] == contract.BRIDGE_INSTRUMENTS_STATUS)
     assert float(status['values'][contract.OPEN_CIRCUIT_CELL_KEY]) == pytest.approx(
         core.open_circuit_v / 5, abs=1e-6)

@@ -21,6 +21,7 @@ Currents here are positive when discharging (as :mod:`hail_msgs_py.records`).
 from __future__ import annotations
 
 import math
+import statistics
 import threading
 import time
 from dataclasses import dataclass
@@ -156,8 +157,14 @@ class BridgeCore:
                 safe = self.safe_state()
                 self._event(f'activate failed: {exc}; {safe.message}')
                 raise
-            self.open_circuit_v = at_zero.voltage_v
             self.chain.arm(self.clock_ns())
+            # the voltage filter starts from the pack at rest, as it was before the first demand:
+            # with fewer samples than its window a median is their mean at two, and a spike at
+            # the second reading went into the sim's first periods (the seed bench: 4.19 V a cell)
+            for v in at_zero:
+                self.chain.median.update(v)
+            measured = [v for v in at_zero if not math.isnan(v)]
+            self.open_circuit_v = statistics.median(measured) if measured else math.nan
             self._last_stamp = None
             self.safe = None        # the load is on: no safe state to report or retry
             self._enter(BridgeState.ACTIVE)

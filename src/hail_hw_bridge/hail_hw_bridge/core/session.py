@@ -143,11 +143,12 @@ class InstrumentSession:
             self.readback[name] = back.values
             self.unavailable[name] = dict(getattr(back, 'unavailable', {}))
 
-    def activate(self, load_a: float) -> Measurement:
+    def activate(self, load_a: float) -> list[float]:
         """The load's input on at 0 A and measured (the zero-current probe), then at ``load_a``,
-        then the supply's output; each confirmed. Returns the 0 A reading: nothing flows yet,
-        so its voltage (the median of OPEN_CIRCUIT_READINGS) is the test pack's open-circuit
-        voltage (a trial's sim pack can start from it: the trial key initial_soc_from).
+        then the supply's output; each confirmed. Returns the pack's voltage read
+        OPEN_CIRCUIT_READINGS times at 0 A: nothing flows yet, so these are the test pack at open
+        circuit (their median: what a trial's sim pack can start from, the trial key
+        initial_soc_from).
 
         The probe (#14): a function left set that the driver has no command to read back (the
         DL3000's front-panel short, a test mode a manual does not name) sinks at a 0 A set point;
@@ -158,9 +159,7 @@ class InstrumentSession:
         load.set_input(True)
         if not load.input_state():
             raise InstrumentError(f'{load.name}: input did not turn on')
-        # the median of a few: one reading's noise or a glitch is not the pack's state
-        volts = sorted(load.measure().voltage_v for _ in range(OPEN_CIRCUIT_READINGS))
-        at_zero = Measurement(volts[len(volts) // 2])
+        at_zero = [load.measure().voltage_v for _ in range(OPEN_CIRCUIT_READINGS)]
         probe_a = load.measured_current_a()
         if probe_a == probe_a and abs(probe_a) > self.s.current_abs_tol_a:
             load.set_input(False)
