@@ -88,6 +88,10 @@ class BenchSpec(_Strict):
     config: dict = Field(description='the validated bench file (the bridge builds its instruments from it)')
 
 
+# the emulated test pack's SOC at start, unless a run says otherwise (hail trial --emulator-soc)
+EMULATOR_START_SOC = 0.85
+
+
 class EmulatorSpec(_Strict):
     imperfections: Literal['ideal', 'seed'] = 'ideal'
     latency_s: float = Field(0.0, ge=0)
@@ -97,8 +101,8 @@ class EmulatorSpec(_Strict):
                                "a previous user (hail-bench --load-leftover; 'fixed': none)")
     # the emulated test pack's start: a fit (`hail fit --soc0`) or a check against the emulator's
     # own state needs it from the record, not from hail-bench's defaults
-    soc: float = Field(0.85, ge=0.0, le=1.0, description="the emulated test pack's SOC at start "
-                       "(hail-bench --soc)")
+    soc: float = Field(EMULATOR_START_SOC, ge=0.0, le=1.0,
+                       description="the emulated test pack's SOC at start (hail-bench --soc)")
     temperature_c: float = Field(25.0, description="its cells' temperature at start (hail-bench "
                                  "--temperature)")
 

@@ -24,6 +24,7 @@ import sys
 import time
 
 from hail_msgs_py.contract import DEFAULT_NAMESPACE
+from hail_msgs_py.manifest import EMULATOR_START_SOC
 
 
 def main(argv=None) -> int:
@@ -151,7 +152,7 @@ def _run_arguments(t, trial_optional: bool = False) -> None:
     t.add_argument('--emulator-leftover', default='fixed', metavar='FUNCTION',
                    help="emulated bench: the load starts with this function left set by a previous "
                    "user (short, transient, list, battery, ocp; default fixed: none)")
-    t.add_argument('--emulator-soc', type=float, default=0.85, metavar='SOC',
+    t.add_argument('--emulator-soc', type=float, default=EMULATOR_START_SOC, metavar='SOC',
                    help="emulated bench: the test pack's SOC at start (default 0.85; the run manifest's "
                    'emulator.soc)')
     t.add_argument('--snapshot-period', type=float, default=0.0, help='sim seconds between snapshots')

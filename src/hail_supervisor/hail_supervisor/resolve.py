@@ -23,6 +23,7 @@ from hail_msgs_py.contract import DEFAULT_NAMESPACE, validate_namespace
 from hail_msgs_py.env import check_domain_id
 from hail_msgs_py.limits import LimitsConfig, limits_errors
 from hail_msgs_py.manifest import (
+    EMULATOR_START_SOC,
     BenchSpec,
     EmulatorSpec,
     LimitSpec,
@@ -84,7 +85,7 @@ def resolve_run(trial: str | Path, *, bench: str = 'none', timing: str = '', fid
                 run_id: str | None = None, namespace: str = DEFAULT_NAMESPACE,
                 domain_id: int | None = None, domain_leased: bool = False,
                 emulator_leftover: str = 'fixed', block_samples: int | None = None,
-                emulator_soc: float = 0.85) -> RunManifest:
+                emulator_soc: float = EMULATOR_START_SOC) -> RunManifest:
     """Resolve a run. ``bench``: 'none' (pure), 'emulated' or a bench name/path;
     ``snapshot_period_s`` 0: about 20 snapshots over the run, at least 1 sim second apart;
     ``namespace`` and ``domain_id``: where its nodes run on the ROS graph (``domain_leased``: the
@@ -152,7 +153,7 @@ def resolve_run(trial: str | Path, *, bench: str = 'none', timing: str = '', fid
                                     soc=emulator_soc)
     if emulator is None and emulator_leftover != 'fixed':
         raise ConfigError(f'--emulator-leftover {emulator_leftover}: needs an emulated bench')
-    if emulator is None and emulator_soc != 0.85:
+    if emulator is None and emulator_soc != EMULATOR_START_SOC:
         raise ConfigError(f'--emulator-soc {emulator_soc:g}: needs an emulated bench')
     h_ns = exact_ns(rt.step(), 'plant step')
     n_sub = rt.steps_per_period()

@@ -34,7 +34,7 @@ from pathlib import Path
 
 from hail_msgs_py.configio import ConfigError
 from hail_msgs_py.lifeline import hail_process_alive
-from hail_msgs_py.manifest import MANIFEST_FILE, RunManifest, load_manifest
+from hail_msgs_py.manifest import EMULATOR_START_SOC, MANIFEST_FILE, RunManifest, load_manifest
 from hail_msgs_py.snapshot import SnapshotError, load_snapshot, read_json_member
 
 
@@ -214,7 +214,7 @@ def _manifest_options(m: RunManifest, previous: dict) -> dict:
         'latency': (emu.latency_s if emu else 0.0,),
         'seed': (emu.seed if emu else 1,),
         'emulator_leftover': (emu.load_leftover if emu else 'fixed',),
-        'emulator_soc': (emu.soc if emu else 0.85,),
+        'emulator_soc': (emu.soc if emu else EMULATOR_START_SOC,),
         'snapshot_period': (m.timing.snapshot_period_s,),
         'overrun_policy': (m.timing.overrun_policy,),
         'block': (m.timing.block_samples,),

@@ -69,7 +69,7 @@ from hail_msgs_py import contract
 from hail_msgs_py.configio import ConfigError
 from hail_msgs_py.contract import DEFAULT_NAMESPACE, from_namespace
 from hail_msgs_py.env import TrialLease, apply_ros_defaults
-from hail_msgs_py.manifest import MANIFEST_FILE, write_json_atomic, write_manifest
+from hail_msgs_py.manifest import EMULATOR_START_SOC, MANIFEST_FILE, write_json_atomic, write_manifest
 
 from .bag import MIN_FREE_BYTES, free_bytes
 from .processes import NodeProcess, WaitTimeout, fastdds_shm_clean, python_module
@@ -120,7 +120,7 @@ class TrialOptions:
     latency_s: float = 0.0  # emulator: GPIB-like latency on the load
     seed: int = 1
     emulator_leftover: str = 'fixed'  # emulator: the load's leftover function (hail-bench --load-leftover)
-    emulator_soc: float = 0.85  # emulator: the test pack's SOC at start (hail-bench --soc)
+    emulator_soc: float = EMULATOR_START_SOC  # emulator: the test pack's SOC at start (hail-bench --soc)
     snapshot_period_s: float = 0.0
     overrun_policy: str = 'budget'  # realtime: budget | continue | hold | trip (hail_msgs_py.realtime)
     block_samples: int | None = None  # realtime HAIL: periods per demand block (None: the trial's)

@@ -63,6 +63,7 @@ def _manifest_defaults(path: str) -> dict:
 
 
 def parse_args(argv=None):
+    from hail_msgs_py.manifest import EMULATOR_START_SOC
     from .bench import LEFTOVER_FUNCTIONS
     from .frontends import LOAD_PERSONAS, SUPPLY_PERSONAS
 
@@ -91,7 +92,7 @@ def parse_args(argv=None):
     p.add_argument('--cell', default='cgr18650a', help='test-pack cell parameter set (the seed\'s)')
     p.add_argument('--series', type=int, default=5)
     p.add_argument('--parallel', type=int, default=1)
-    p.add_argument('--soc', type=float, default=0.85)
+    p.add_argument('--soc', type=float, default=EMULATOR_START_SOC)
     p.add_argument('--temperature', type=float, default=25.0)
     p.add_argument('--ambient', type=float, default=25.0)
     p.add_argument('--logger-period', type=float, default=2.0)
